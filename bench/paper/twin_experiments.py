@@ -61,9 +61,13 @@ def run(label: str, algo: str, scenario: str, seed: int, args: argparse.Namespac
 
     path = ROOT / "scenarios" / f"{scenario}.yaml"
     geo = load_scenario(path).geometry()
+    # The budget is in the folder name so runs of another budget never collide; a run
+    # interrupted mid-way resumes from its checkpoint instead of starting over.
+    run_dir = RUNS / f"{algo}-{scenario}-s{seed}-{args.steps // 1000}k"
     result = train(path, algo, args.steps, seed=seed, num_envs=args.envs, plant=args.plant,
-                   run_dir=RUNS / f"{algo}-{scenario}-s{seed}", eval_every=args.eval_every,
-                   eval_episodes=args.eval_episodes, progress=False)
+                   run_dir=run_dir, eval_every=args.eval_every,
+                   eval_episodes=args.eval_episodes, progress=False,
+                   resume=(run_dir / "checkpoint.pt").exists())
     evals = [{"step": int(e["global_step"]),
               "loss": math.hypot(e["eval/final_tilt_deg"] / geo.max_tilt_deg,
                                  e["eval/final_offset_mm"] / geo.radial_clearance_mm),
@@ -92,29 +96,44 @@ def summarise(runs: list[dict[str, Any]]) -> dict[str, Any]:
     return out
 
 
+def _band(ax: Any, curves: list[list[tuple[int, float]]], **kw: Any) -> None:
+    """Mean over seeds as a line, their min..max as a shaded band."""
+    n = min(len(c) for c in curves)
+    if n == 0:
+        return
+    steps = np.array([p[0] for p in curves[0][:n]])
+    values = np.array([[p[1] for p in c[:n]] for c in curves])
+    ax.plot(steps, values.mean(axis=0), **kw)
+    ax.fill_between(steps, values.min(axis=0), values.max(axis=0), color=kw["color"],
+                    alpha=0.15, lw=0)
+
+
 def plot(runs: list[dict[str, Any]], experiment: str, path: Path) -> None:
+    """One column per scenario: held-out loss (top) and, below, the held-out episode
+    length (tree) or the training return per episode (rewards); mean and range of seeds."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    right = "episode_length" if experiment == "tree" else "ep_return"
-    fig, axes = plt.subplots(1, 2, figsize=(11, 4))
-    for k, label in enumerate(dict.fromkeys(r["label"] for r in runs)):
-        rs = [r for r in runs if r["label"] == label]
-        for i, r in enumerate(rs):
-            kw = {"color": f"C{k % 10}", "alpha": 0.8, "label": label if i == 0 else None}
-            axes[0].plot([e["step"] for e in r["eval"]], [e["loss"] for e in r["eval"]], **kw)
-            if experiment == "tree":
-                axes[1].plot([e["step"] for e in r["eval"]],
-                             [e["episode_length"] for e in r["eval"]], **kw)
-            else:
-                axes[1].plot([t["step"] for t in r["train"]], [t[right] for t in r["train"]],
-                             **kw)
-    axes[0].set(xlabel="env steps", ylabel="held-out posture loss", title="loss")
-    axes[1].set(xlabel="env steps", ylabel="held-out episode length" if experiment == "tree"
-                else "training return per episode", title=right.replace("_", " "))
-    axes[0].legend(fontsize=7)
+    scenarios = list(dict.fromkeys(r["scenario"] for r in runs))
+    fig, axes = plt.subplots(2, len(scenarios), figsize=(4.2 * len(scenarios) + 1, 6.5),
+                             squeeze=False, sharex=True)
+    for col, scenario in enumerate(scenarios):
+        labels = list(dict.fromkeys(r["label"] for r in runs if r["scenario"] == scenario))
+        for k, label in enumerate(labels):
+            rs = [r for r in runs if r["label"] == label]
+            kw = {"color": f"C{k % 10}", "label": f"{label.split(' / ')[0]} ({len(rs)} seeds)"}
+            _band(axes[0, col], [[(e["step"], e["loss"]) for e in r["eval"]] for r in rs], **kw)
+            lower = ([[(e["step"], e["episode_length"]) for e in r["eval"]] for r in rs]
+                     if experiment == "tree" else
+                     [[(t["step"], t["ep_return"]) for t in r["train"]] for r in rs])
+            _band(axes[1, col], lower, **kw)
+        axes[0, col].set(title=scenario, ylabel="held-out posture loss" if col == 0 else None)
+        axes[1, col].set(xlabel="env steps", ylabel=None if col else (
+            "held-out episode length" if experiment == "tree"
+            else "training return per episode (own reward)"))
+        axes[0, col].legend(fontsize=8)
     fig.tight_layout()
     fig.savefig(path, dpi=120)
 
