@@ -12,7 +12,11 @@ loses nothing and a rerun skips what is done. Writes ``bench/results/paper_pendu
 and ``bench/results/paper_pendulum.png``.
 
 The tree prior and the adaptive reward are bolt-specific; on Pendulum "MAPPO" is its PPO
-core (``agent.ppo``) with the recipe tuned in its development (16 envs, minibatch 256).
+core (``agent.ppo``) with the recipe tuned in its development (16 envs, minibatch 256, ReLU).
+That tuning used training seeds 10-12 and evaluation seeds from 300000, disjoint from the
+seeds here; ReLU hidden layers gave -166 there against -192 with tanh (docs/RESULTS.md).
+``--rerun`` replaces the stored runs of the given methods and seeds (e.g. after a recipe
+change) instead of skipping them.
 """
 
 from __future__ import annotations
@@ -78,7 +82,7 @@ def run_ours(seed: int, eval_every: int, clock: Clock) -> Callable[[np.ndarray],
                         vector_kwargs={"autoreset_mode": gym.vector.AutoresetMode.SAME_STEP})
     cfg = PPOConfig(num_envs=16, num_steps=128, total_steps=100_000, lr=1e-3, gamma=0.95,
                     gae_lambda=0.95, update_epochs=10, minibatch_size=256, reward_scale=0.1,
-                    init_log_std=0.0, seed=seed)
+                    init_log_std=0.0, activation="relu", seed=seed)
     agent = PPO(cfg, envs.single_observation_space, envs.single_action_space)
     envs.reset(seed=seed)
 
@@ -219,10 +223,14 @@ def main() -> None:
     parser.add_argument("--eval-every", type=int, default=10_000)
     parser.add_argument("--final-episodes", type=int, default=100)
     parser.add_argument("--out", type=Path, default=OUT)
+    parser.add_argument("--rerun", action="store_true",
+                        help="replace stored runs of these methods and seeds")
     args = parser.parse_args()
     if args.final_episodes < 100:
         print("note: ranks need >= 100 evaluation episodes per seed; this is a smoke run")
     done = json.loads(args.out.read_text())["runs"] if args.out.exists() else []
+    if args.rerun:
+        done = [r for r in done if not (r["method"] in args.methods and r["seed"] in args.seeds)]
     for method in args.methods:
         for seed in args.seeds:
             if any(r["method"] == method and r["seed"] == seed for r in done):
