@@ -34,6 +34,7 @@ import torch
 from torch import nn
 from torch.nn import functional as F
 
+from agent.checkpoint import read_checkpoint
 from twin.env import OBS_LIMITS, TREE_PATHS
 from twin.policies import rule_action
 from twin.scenario import FEASIBILITY_MARGIN_MM, Scenario, load_default_scenario
@@ -274,25 +275,12 @@ def save_prior(path: str | Path, net: PriorNet, report: PriorReport) -> None:
 def load_prior(path: str | Path) -> tuple[PriorNet, PriorReport]:
     """Read a checkpoint of :func:`save_prior`; ``ValueError`` naming the file and the
     problem when it is missing, unreadable or not a compatible prior checkpoint."""
-    path = Path(path)
+    data = read_checkpoint(path, "prior checkpoint", CHECKPOINT_FORMAT,
+                           ("config", "state_dict", "report"), CHECKPOINT_VERSION)
 
     def fail(problem: str) -> ValueError:
         return ValueError(f"prior checkpoint {str(path)!r}: {problem}")
 
-    if not path.is_file():
-        raise fail("no such file")
-    try:
-        data = torch.load(path, map_location="cpu", weights_only=True)
-    except Exception as exc:  # torch raises many types for a bad file (pickle, zip, EOF)
-        msg = str(exc).splitlines()[0][:200] if str(exc) else ""
-        raise fail(f"not a readable torch file ({type(exc).__name__}: {msg})") from exc
-    if not isinstance(data, dict) or data.get("format") != CHECKPOINT_FORMAT:
-        raise fail(f"not a prior checkpoint (expected format {CHECKPOINT_FORMAT!r})")
-    if data.get("version") != CHECKPOINT_VERSION:
-        raise fail(f"version {data.get('version')!r}, this code reads {CHECKPOINT_VERSION}")
-    missing = {"config", "state_dict", "report"} - set(data)
-    if missing:
-        raise fail(f"missing entries {sorted(missing)}")
     config, state = data["config"], data["state_dict"]
     expected = {"n_features": N_FEATURES, "n_paths": N_PATHS}
     if not isinstance(config, dict) or any(config.get(k) != v for k, v in expected.items()):

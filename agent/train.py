@@ -49,6 +49,7 @@ from gymnasium.vector.utils import iterate
 from gymnasium.wrappers import TimeLimit
 from tqdm import tqdm
 
+from agent.checkpoint import read_checkpoint
 from agent.mappo import PAPER_PRIOR_SIZES, AlgoConfig, env_spaces, get_algorithm, make_agent
 from agent.ppo import PPO, lr_at
 from agent.prior import PriorReport, load_prior, save_prior
@@ -304,30 +305,14 @@ def read_metrics_csv(path: Path) -> list[dict[str, float]]:
 def load_checkpoint(path: str | Path) -> dict[str, Any]:
     """Read a training checkpoint (``weights_only=True``); ``ValueError`` naming the file
     when it is missing, unreadable, or not a compatible checkpoint."""
-    path = Path(path)
-
-    def fail(problem: str) -> ValueError:
-        return ValueError(f"checkpoint {str(path)!r}: {problem}")
-
-    if not path.is_file():
-        raise fail("no such file (nothing to resume; start without --resume)")
-    try:
-        data = torch.load(path, map_location="cpu", weights_only=True)
-    except Exception as exc:  # torch raises many types for a bad file (pickle, zip, EOF)
-        msg = str(exc).splitlines()[0][:200] if str(exc) else ""
-        raise fail(f"not a readable torch file ({type(exc).__name__}: {msg})") from None
-    if not isinstance(data, dict) or data.get("format") != CHECKPOINT_FORMAT:
-        raise fail(f"not a training checkpoint (expected format {CHECKPOINT_FORMAT!r})")
-    if data.get("version") != CHECKPOINT_VERSION:
-        raise fail(f"version {data.get('version')!r}, this code reads {CHECKPOINT_VERSION}")
-    missing = {"algo", "run", "scenario", "ppo", "metrics", "evals", "envs", "timing"} - set(data)
-    if missing:
-        raise fail(f"missing entries {sorted(missing)}")
-    for key in ("algo", "run", "scenario", "ppo", "envs", "timing", "metrics", "evals"):
+    entries = ("algo", "run", "scenario", "ppo", "envs", "timing", "metrics", "evals")
+    data = read_checkpoint(path, "training checkpoint", CHECKPOINT_FORMAT, entries,
+                           CHECKPOINT_VERSION, " (nothing to resume; start without --resume)")
+    for key in entries:
         kind = list if key in ("metrics", "evals") else dict
         if not isinstance(data[key], kind):
-            raise fail(f"entry {key!r} is a {type(data[key]).__name__}: expected a "
-                       f"{kind.__name__}")
+            raise ValueError(f"training checkpoint {str(path)!r}: entry {key!r} is a "
+                             f"{type(data[key]).__name__}: expected a {kind.__name__}")
     return data
 
 
@@ -682,14 +667,8 @@ def _postfix(row: dict[str, float], evals: list[dict[str, float]]) -> dict[str, 
 # --------------------------------------------------------------------------- trained agents
 def load_trained(run_dir: str | os.PathLike[str]) -> PPO:
     """The agent of ``run_dir/model.pt`` (+ ``prior.pt``), ready for ``PPO.act``."""
-    path = Path(run_dir) / "model.pt"
-    try:
-        data = torch.load(path, map_location="cpu", weights_only=True)
-    except Exception as exc:  # missing or corrupt file
-        raise ValueError(f"model {str(path)!r}: cannot read ({type(exc).__name__}: "
-                         f"{str(exc)[:200]})") from None
-    if not isinstance(data, dict) or data.get("format") != MODEL_FORMAT:
-        raise ValueError(f"model {str(path)!r}: not a trained model (format {MODEL_FORMAT!r})")
+    data = read_checkpoint(Path(run_dir) / "model.pt", "trained model", MODEL_FORMAT,
+                           ("algo", "ppo_config", "model", "prior_alpha", "global_step"))
     algo = AlgoConfig.from_dict(data["algo"])
     prior = load_prior(Path(run_dir) / "prior.pt") if algo.prior != "none" else None
     obs_space, act_space = env_spaces(algo.action_type)

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import importlib.util
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from types import ModuleType
 
@@ -72,3 +72,14 @@ def fmu_path(fmu_dir: Path) -> Callable[[str], Path]:
 @pytest.fixture(scope="session")
 def servo_fmu_path(fmu_path: Callable[[str], Path]) -> Path:
     return fmu_path("ServoXY")
+
+
+@pytest.fixture
+def one_thread() -> Iterator[None]:
+    """Torch on one thread for the test (small nets: threads only add noise), then restored."""
+    import torch
+
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(threads)

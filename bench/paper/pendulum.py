@@ -35,6 +35,11 @@ import torch
 OUT = Path(__file__).resolve().parents[1] / "results" / "paper_pendulum.json"
 THRESHOLD = -200.0
 EVAL_SEED0 = 100_000  # evaluation seeds, disjoint from training seeds
+#: Our PPO core's settings (``agent.ppo.PPOConfig`` fields); ``pendulum_sweep.py`` varies them.
+OURS_RECIPE: dict[str, Any] = {"num_envs": 16, "num_steps": 128, "total_steps": 100_000,
+                               "lr": 1e-3, "gamma": 0.95, "gae_lambda": 0.95,
+                               "update_epochs": 10, "minibatch_size": 256,
+                               "reward_scale": 0.1, "init_log_std": 0.0, "activation": "relu"}
 
 
 def evaluate(act: Callable[[np.ndarray], np.ndarray], episodes: int, seed0: int) -> list[float]:
@@ -78,11 +83,9 @@ class Clock:
 def run_ours(seed: int, eval_every: int, clock: Clock) -> Callable[[np.ndarray], np.ndarray]:
     from agent.ppo import PPO, PPOConfig
 
-    envs = gym.make_vec("Pendulum-v1", num_envs=16, vectorization_mode="sync",
+    envs = gym.make_vec("Pendulum-v1", num_envs=OURS_RECIPE["num_envs"], vectorization_mode="sync",
                         vector_kwargs={"autoreset_mode": gym.vector.AutoresetMode.SAME_STEP})
-    cfg = PPOConfig(num_envs=16, num_steps=128, total_steps=100_000, lr=1e-3, gamma=0.95,
-                    gae_lambda=0.95, update_epochs=10, minibatch_size=256, reward_scale=0.1,
-                    init_log_std=0.0, activation="relu", seed=seed)
+    cfg = PPOConfig(**OURS_RECIPE, seed=seed)
     agent = PPO(cfg, envs.single_observation_space, envs.single_action_space)
     envs.reset(seed=seed)
 

@@ -15,13 +15,12 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 import torch
-from pendulum import evaluate  # the benchmark's own evaluation (this script's folder)
+from pendulum import OURS_RECIPE, evaluate  # the benchmark's own evaluation (this script's folder)
 
 from agent.ppo import PPO, PPOConfig
 
-BASE: dict[str, Any] = {"num_envs": 16, "num_steps": 128, "total_steps": 100_000, "lr": 1e-3,
-                        "gamma": 0.95, "gae_lambda": 0.95, "update_epochs": 10,
-                        "minibatch_size": 256, "reward_scale": 0.1, "init_log_std": 0.0}
+#: The recipe before the sweep: the benchmark's, with tanh hidden layers.
+BASE: dict[str, Any] = {**OURS_RECIPE, "activation": "tanh"}
 VARIANTS: dict[str, dict[str, Any]] = {
     "tanh": {}, "gamma0.9": {"gamma": 0.9}, "logstd-0.5": {"init_log_std": -0.5},
     "epochs5": {"update_epochs": 5}, "relu": {"activation": "relu"},
@@ -37,7 +36,7 @@ SEEDS, EVAL_SEED0 = (10, 11, 12), 300_000
 def trial(change: dict[str, Any], seed: int) -> float:
     """Deterministic mean return after 100k training steps of BASE + change."""
     torch.set_num_threads(1)
-    envs = gym.make_vec("Pendulum-v1", num_envs=16, vectorization_mode="sync",
+    envs = gym.make_vec("Pendulum-v1", num_envs=BASE["num_envs"], vectorization_mode="sync",
                         vector_kwargs={"autoreset_mode": gym.vector.AutoresetMode.SAME_STEP})
     agent = PPO(PPOConfig(seed=seed, **{**BASE, **change}), envs.single_observation_space,
                 envs.single_action_space)

@@ -10,6 +10,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 import pytest
+import torch
 
 from agent.evaluate import (
     EvalConfig,
@@ -243,6 +244,10 @@ def test_an_incomplete_or_corrupt_run_folder_is_one_error(
     assert "config.json: corrupt run config" in err
     (run / "config.json").write_text("{}")
     with pytest.raises(PolicyError, match=f"{run}: cannot load"):
+        load_policy(str(run))
+    torch.save({"format": "bolttwin.model", "algo": {}}, run / "model.pt")
+    with pytest.raises(PolicyError, match=r"model\.pt'?: missing entries \['global_step', "
+                                          r"'model', 'ppo_config', 'prior_alpha'\]"):
         load_policy(str(run))
 
 

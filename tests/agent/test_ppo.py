@@ -19,12 +19,7 @@ from agent.ppo import PPO, PPOConfig, approx_kl, clipped_surrogate, lr_at, value
 SAME_STEP = gym.vector.AutoresetMode.SAME_STEP
 
 
-@pytest.fixture(autouse=True)
-def one_thread() -> Any:
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
+pytestmark = pytest.mark.usefixtures("one_thread")
 
 
 def tiny_envs(n: int, **kwargs: Any) -> gym.vector.SyncVectorEnv:
