@@ -30,10 +30,10 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Literal
 
-import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
 from twin.fmu import CoSimFMU, FMUError, FMUFileError
+from twin.yamlio import load_yaml, show_value
 
 RoleName = Literal["servo", "bolt"]
 
@@ -61,7 +61,8 @@ class MappingError(ValueError):
 
 
 class _Strict(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True)
+    # strict: YAML types its scalars, so `scale: true` or `"0.5"` is a mistake, not a number
+    model_config = ConfigDict(extra="forbid", frozen=True, strict=True, allow_inf_nan=False)
 
 
 class VariableMap(_Strict):
@@ -121,27 +122,38 @@ def _fmu_dir() -> Path:
     return fmu_dir()
 
 
-def _error(source: Path, field_path: str, value: object, expected: str) -> MappingError:
-    return MappingError(f"{source}: {field_path} = {value!r}: {expected}")
+def _error(source: Path | str, field_path: str, value: object, expected: str
+           ) -> MappingError:
+    return MappingError(f"{source}: {field_path} = {show_value(value)}: {expected}")
+
+
+def _schema_error(path: Path, exc: ValidationError) -> MappingError:
+    """The first pydantic error as ``file: field = value: expectation``."""
+    err = exc.errors()[0]
+    loc = tuple(str(p) for p in err["loc"])
+    expected = str(err["msg"]).removeprefix("Value error, ")
+    if expected.startswith("Input should be "):
+        expected = "expected " + expected.removeprefix("Input should be ")
+    if err["type"] == "extra_forbidden":
+        model: type[BaseModel] = MappingFile if len(loc) == 1 else VariableMap
+        expected = f"unknown field; expected one of: {', '.join(model.model_fields)}"
+    elif err["type"] == "missing":
+        return MappingError(f"{path}: {'.'.join(loc)}: required field is missing")
+    return _error(path, ".".join(loc) or "(top level)", err.get("input"), expected)
 
 
 def load_mapping(path: str | Path) -> Binding:
     """Read and validate a mapping file's schema (the FMU is checked by ``check_binding``)."""
     path = Path(path)
-    try:
-        data = yaml.safe_load(path.read_text())
-    except FileNotFoundError:
-        raise MappingError(f"{path}: mapping file not found") from None
-    except yaml.YAMLError as exc:
-        raise MappingError(f"{path}: malformed YAML ({exc})") from None
+    # a regular UTF-8 file of at most MAX_YAML_BYTES; YAML 1.2 floats (1.0e6, 2.e5)
+    data = load_yaml(path, "mapping file", MappingError)
     if not isinstance(data, dict):
-        raise MappingError(f"{path}: expected a YAML mapping with role, fmu, inputs, outputs")
+        raise MappingError(f"{path}: top level = {show_value(data)}: expected a YAML mapping "
+                           f"with the fields: {', '.join(MappingFile.model_fields)}")
     try:
         spec = MappingFile.model_validate(data)
     except ValidationError as exc:
-        err = exc.errors()[0]
-        where = ".".join(str(p) for p in err["loc"])
-        raise _error(path, where, err.get("input"), err["msg"]) from None
+        raise _schema_error(path, exc) from None
     role = spec.role
     for section, allowed in (("inputs", ROLE_INPUTS[role]), ("outputs", ROLE_OUTPUTS[role]),
                              ("episode_parameters", ROLE_EPISODE_PARAMETERS[role])):
@@ -197,7 +209,7 @@ def check_binding(binding: Binding, fmu: CoSimFMU | None = None,
     from fmpy.validation import validate_fmu
 
     src = binding.source
-    if not binding.fmu_path.is_file():
+    if not binding.fmu_path.exists():
         raise MappingError(f"{src}: fmu = {str(binding.fmu_path)!r}: file not found")
     own = fmu is None
     fmu = fmu or CoSimFMU(binding.fmu_path, binding.role)
@@ -208,8 +220,10 @@ def check_binding(binding: Binding, fmu: CoSimFMU | None = None,
         for section, causality, maps in checks:
             for name, m in maps.items():
                 _require(fmu, src, f"{section}.{name}", m.variable, causality)
-        for name in binding.parameters:
+        declared = {v.name: v for v in fmu.model_description.modelVariables}
+        for name, value in binding.parameters.items():
             _require(fmu, src, f"parameters.{name}", name, "parameter")
+            _check_range(src, f"parameters.{name}", value, declared[name], fmu.path.name)
     finally:
         if own:
             fmu.close()
@@ -224,6 +238,20 @@ def check_binding(binding: Binding, fmu: CoSimFMU | None = None,
         raise MappingError(f"{src}: fmu {binding.fmu_path.name} fails fmpy validate: "
                            + "; ".join(problems[:5]))
     return []
+
+
+def _check_range(src: str, field_path: str, value: float, var: object, fmu_name: str) -> None:
+    """``value`` within the ``min``/``max`` that the FMU declares for the variable (if any)."""
+    for bound, outside in (("min", float.__lt__), ("max", float.__gt__)):
+        text = getattr(var, bound, None)
+        try:
+            limit = None if text is None else float(text)
+        except (TypeError, ValueError):  # an FMU's odd attribute is not the user's problem
+            limit = None
+        if limit is not None and outside(float(value), limit):
+            side = "at least" if bound == "min" else "at most"
+            raise _error(src, field_path, value, f"expected {side} {limit:g}, the {bound} "
+                         f"{fmu_name} declares for {getattr(var, 'name', '?')}")
 
 
 def _require(fmu: CoSimFMU, src: str, field_path: str, variable: str, causality: str) -> None:

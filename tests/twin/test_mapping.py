@@ -81,7 +81,7 @@ def test_schema_errors_name_file_and_field(tmp_path: Path, old: str, new: str,
 
 
 def test_malformed_yaml(tmp_path: Path) -> None:
-    with pytest.raises(MappingError, match=r"m\.yaml: malformed YAML"):
+    with pytest.raises(MappingError, match=r"m\.yaml: line 1, column 13: malformed YAML"):
         load_mapping(write(tmp_path, "role: [servo"))
 
 
