@@ -19,7 +19,6 @@ from pathlib import Path
 from typing import Any, Literal
 
 import numpy as np
-import yaml
 from pydantic import (
     BaseModel,
     ConfigDict,
@@ -32,6 +31,7 @@ from pydantic import (
 
 from twin.geometry import ISO273_HOLE_MM, ISO4017_HEAD_MM, ClearanceClass, JointGeometry
 from twin.rewards import NormalisationName, RewardName
+from twin.yamlio import load_yaml, read_user_file, show_value
 
 #: Wall margin a sampled initial pose must keep (mm), so it does not start in contact.
 FEASIBILITY_MARGIN_MM = 0.01
@@ -39,6 +39,14 @@ FEASIBILITY_MARGIN_MM = 0.01
 MAX_DRAWS = 10_000
 #: Relative tolerance for "step_time_s is an integer multiple of communication_step_s".
 STEP_MULTIPLE_RTOL = 1e-9
+#: Upper bound of ``episode.max_steps`` (500 s simulated at the default 0.05 s step).
+MAX_EPISODE_STEPS = 10_000
+#: Pose tables: at most this many bytes (50 MB) and rows; larger files are refused unread.
+MAX_TABLE_BYTES = 50_000_000
+MAX_TABLE_ROWS = 1_000_000
+#: Set to 1 to let ``initial_pose.table`` name a file outside the scenario's folder tree
+#: (the CLI's ``--allow-outside-tables`` sets it).
+ALLOW_OUTSIDE_TABLES_ENV = "BOLTTWIN_ALLOW_OUTSIDE_TABLES"
 
 Pose = tuple[float, float, float, float]
 
@@ -65,8 +73,7 @@ class ScenarioError(ValueError):
 
 
 def _show(value: object, limit: int = 60) -> str:
-    text = repr(value)
-    return text if len(text) <= limit else text[: limit - 3] + "..."
+    return show_value(value, limit)  # bounded: a YAML alias bomb is never walked in full
 
 
 class _Section(BaseModel):
@@ -222,7 +229,8 @@ class InitialPoseConfig(_Section):
     as when the bolt slides down the hole wall on loading."""
     table: str | None = None
     """CSV or Parquet file of measured poses (columns theta_xz_deg, theta_yz_deg, s_x_mm,
-    s_y_mm), one row per episode; relative to the scenario file. Needs distribution: table."""
+    s_y_mm), one row per episode; relative to the scenario file and inside its folder tree
+    (see Pose tables). Needs distribution: table."""
 
     @model_validator(mode="after")
     def _table_iff_table(self) -> InitialPoseConfig:
@@ -259,30 +267,46 @@ class InitialPoseConfig(_Section):
             pose = self._finish(draw(rng, self))
             if geometry.pose_is_feasible(*pose, margin_mm=FEASIBILITY_MARGIN_MM):
                 return pose
+        bias = (f" and the fixture bias (bias_s_x_mm = {self.bias_s_x_mm}, bias_s_y_mm = "
+                f"{self.bias_s_y_mm}, bias_tilt_deg = {self.bias_tilt_deg})"
+                if self._has_bias else "")
         raise ScenarioError(
             f"initial_pose: no feasible pose in {MAX_DRAWS} draws with tilt_max_deg = "
-            f"{self.tilt_max_deg} and offset_max_mm = {self.offset_max_mm}; expected ranges "
-            f"that mostly fit the {geometry.radial_clearance_mm:.3g} mm radial clearance")
+            f"{self.tilt_max_deg} and offset_max_mm = {self.offset_max_mm}{bias}; expected "
+            f"ranges that mostly fit the {geometry.radial_clearance_mm:.3g} mm radial clearance")
+
+    @property
+    def _has_bias(self) -> bool:
+        return bool(self.bias_s_x_mm or self.bias_s_y_mm or self.bias_tilt_deg)
 
 
 def load_pose_table(path: Path, geometry: JointGeometry, field: str = "initial_pose.table"
                     ) -> np.ndarray:
     """Read and check a pose table; ``ScenarioError`` names file, row and column."""
+    import io
+
     import pandas as pd
 
+    # a regular file of at most MAX_TABLE_BYTES, read once (never a device or a huge file)
+    data = read_user_file(path, "pose table", MAX_TABLE_BYTES, ScenarioError)
     try:
-        frame = (pd.read_parquet(path) if path.suffix == ".parquet"
-                 else pd.read_csv(path, keep_default_na=False))  # keep "n/a" for the message
-    except FileNotFoundError:
-        raise ScenarioError(f"{path}: pose table not found ({field})") from None
+        frame = _read_table(io.BytesIO(data), path.suffix == ".parquet", path)
+    except ScenarioError:
+        raise
     except Exception as exc:  # pandas/pyarrow raise many kinds for a broken file
-        raise ScenarioError(f"{path}: cannot read the pose table ({exc}); expected CSV or "
-                            "Parquet with columns " + ", ".join(POSE_COLUMNS)) from None
+        reason = (str(exc).strip().splitlines() or [type(exc).__name__])[0][:120]
+        raise ScenarioError(f"{path}: cannot read the pose table ({reason}); "
+                            "expected CSV or Parquet with columns " + ", ".join(POSE_COLUMNS)
+                            ) from None
+    if len(frame) > MAX_TABLE_ROWS:
+        raise ScenarioError(f"{path}: pose table has more than {MAX_TABLE_ROWS} rows; expected "
+                            f"at most {MAX_TABLE_ROWS}")
     missing = [c for c in POSE_COLUMNS if c not in frame.columns]
     if missing:
+        found = ", ".join(_show(str(c), 30) for c in frame.columns[:8])
+        more = f" and {len(frame.columns) - 8} more" if len(frame.columns) > 8 else ""
         raise ScenarioError(f"{path}: pose table lacks column(s) {', '.join(missing)}; "
-                            f"expected {', '.join(POSE_COLUMNS)} (found "
-                            f"{', '.join(map(str, frame.columns))})")
+                            f"expected {', '.join(POSE_COLUMNS)} (found {found}{more})")
     if frame.empty:
         raise ScenarioError(f"{path}: pose table has no rows; expected one row per episode")
     values = frame[list(POSE_COLUMNS)].apply(pd.to_numeric, errors="coerce")
@@ -290,7 +314,7 @@ def load_pose_table(path: Path, geometry: JointGeometry, field: str = "initial_p
     if bad.to_numpy().any():
         row, col = np.argwhere(bad.to_numpy())[0]
         raise ScenarioError(f"{path}: row {row + 1}, column {POSE_COLUMNS[col]} = "
-                            f"{frame.iloc[row][POSE_COLUMNS[col]]!r}: expected a number")
+                            f"{_show(frame.iloc[row][POSE_COLUMNS[col]], 40)}: expected a number")
     poses = values.to_numpy(dtype=float)
     for i, pose in enumerate(poses):
         if not geometry.pose_is_feasible(*pose):
@@ -299,6 +323,40 @@ def load_pose_table(path: Path, geometry: JointGeometry, field: str = "initial_p
                 f"(radial clearance {geometry.radial_clearance_mm:.3g} mm, max tilt "
                 f"{geometry.max_tilt_deg:.2f} deg): a pose the clearance cannot allow")
     return poses
+
+
+def _read_table(source: Any, parquet: bool, path: Path) -> Any:
+    """The table as a DataFrame, at most ``MAX_TABLE_ROWS + 1`` rows (a Parquet file's row
+    count is read from its metadata first: a small file may decompress to a huge table)."""
+    import pandas as pd
+
+    if not parquet:
+        return pd.read_csv(source, keep_default_na=False,  # keep "n/a" for the message
+                           nrows=MAX_TABLE_ROWS + 1)
+    import pyarrow.parquet as pq
+
+    rows = pq.ParquetFile(source).metadata.num_rows
+    if rows > MAX_TABLE_ROWS:
+        raise ScenarioError(f"{path}: pose table has {rows} rows; expected at most "
+                            f"{MAX_TABLE_ROWS}")
+    source.seek(0)
+    return pd.read_parquet(source)
+
+
+def table_path(folder: Path, table: str, field: str = "initial_pose.table") -> Path:
+    """``folder / table``, which must lie inside ``folder``'s tree (symbolic links and
+    ``..`` resolved) unless ``BOLTTWIN_ALLOW_OUTSIDE_TABLES=1``; else ``ScenarioError``."""
+    path = folder / table
+    root, resolved = folder.resolve(), path.resolve()
+    allowed = os.environ.get(ALLOW_OUTSIDE_TABLES_ENV, "").strip().lower() in {"1", "true",
+                                                                            "yes"}
+    if not allowed and not resolved.is_relative_to(root):
+        raise ScenarioError(
+            f"{resolved} is outside the scenario's folder {root}; expected a table in that "
+            f"folder or below it (to allow it, pass --allow-outside-tables or set "
+            f"{ALLOW_OUTSIDE_TABLES_ENV}=1)",
+            field=tuple(field.split(".")), value=table, expected="a table inside " + str(root))
+    return path
 
 
 class SensingConfig(_Section):
@@ -319,8 +377,8 @@ class SensingConfig(_Section):
 class EpisodeConfig(_Section):
     """Episode rules of the correction task."""
 
-    max_steps: int = Field(40, ge=1)
-    """Environment steps before the episode is truncated."""
+    max_steps: int = Field(40, ge=1, le=MAX_EPISODE_STEPS)
+    """Environment steps before the episode is truncated (at most 10000)."""
     tilt_tol_deg: float = Field(0.25, gt=0)
     """Success when both |theta_xz| and |theta_yz| are within this."""
     offset_tol_mm: float = Field(0.15, gt=0)
@@ -377,6 +435,15 @@ class Scenario(_Section):
     plant: PlantConfig = Field(default_factory=PlantConfig)
     """FMUs and communication step."""
 
+    @field_validator("name")
+    @classmethod
+    def _plain_name(cls, name: str) -> str:
+        # the name becomes part of file names (runs/<name>-<algo>-s<seed>, reports)
+        if len(name) > 100 or name in {".", ".."} or re.search(r"[/\\\x00-\x1f\x7f]", name):
+            raise ValueError("expected a plain name of at most 100 characters, without path "
+                             "separators or control characters")
+        return name
+
     @model_validator(mode="after")
     def _consistent(self) -> Scenario:
         geo = self.joint.geometry()
@@ -391,6 +458,7 @@ class Scenario(_Section):
                 f"tilt the clearance cannot allow; expected at most {geo.max_tilt_deg:.3f} deg, "
                 f"the max tilt of a {geo.bolt_diameter_mm:g} mm shank in a "
                 f"{geo.hole_diameter_mm:g} mm hole through a {geo.plate_thickness_mm:g} mm plate")
+        self._possible_offsets(geo)
         step, comm = self.episode.step_time_s, self.plant.communication_step_s
         ratio = step / comm
         if round(ratio) < 1 or abs(ratio - round(ratio)) > STEP_MULTIPLE_RTOL * ratio:
@@ -399,6 +467,36 @@ class Scenario(_Section):
                 f"expected an integer multiple of plant.communication_step_s = {comm!r} s "
                 f"(ratio is {ratio:.6g})")
         return self
+
+    def _possible_offsets(self, geo: JointGeometry) -> None:
+        """The offset range, the fixture bias and a trial draw must fit the clearance."""
+        p = self.initial_pose
+        if p.offset_max_mm > geo.radial_clearance_mm + 1e-9:  # 1e-9: 13.2 - 12 < 1.2
+            raise ScenarioError.for_field(
+                ("initial_pose", "offset_max_mm"), p.offset_max_mm,
+                f"offset the clearance cannot allow; expected at most "
+                f"{geo.radial_clearance_mm:.4g} mm, the radial clearance of a "
+                f"{geo.bolt_diameter_mm:g} mm shank in a {geo.hole_diameter_mm:g} mm hole")
+        if p.distribution == "table":
+            return
+        biases = {"bias_s_x_mm": p.bias_s_x_mm, "bias_s_y_mm": p.bias_s_y_mm,
+                  "bias_tilt_deg": p.bias_tilt_deg}
+        blamed = (max(("bias_s_x_mm", "bias_s_y_mm"), key=lambda k: abs(biases[k]))
+                  if p.bias_s_x_mm or p.bias_s_y_mm else "bias_tilt_deg")
+        nominal = p._finish(np.zeros(4))
+        if p._has_bias and not geo.pose_is_feasible(*nominal, margin_mm=FEASIBILITY_MARGIN_MM):
+            raise ScenarioError.for_field(
+                ("initial_pose", blamed), biases[blamed],
+                f"fixture bias the clearance cannot allow: the biased nominal pose (theta_xz, "
+                f"theta_yz, S_x, S_y) = ({', '.join(f'{v:.4g}' for v in nominal)}) cuts the "
+                f"hole wall; expected a bias within the {geo.radial_clearance_mm:.4g} mm radial "
+                f"clearance (max tilt {geo.max_tilt_deg:.3f} deg)")
+        try:  # a draw now, so a scenario that cannot be sampled fails at load, not mid-run
+            p.sample(np.random.default_rng(0), geo)
+        except ScenarioError as exc:
+            field = blamed if p._has_bias else "offset_max_mm"
+            raise ScenarioError.for_field(("initial_pose", field), getattr(p, field),
+                                          str(exc)) from None
 
     @property
     def source_dir(self) -> Path:
@@ -419,8 +517,8 @@ class Scenario(_Section):
         if self.initial_pose.table is None:
             return None
         if self._pose_table is None:
-            self._pose_table = load_pose_table(self.source_dir / self.initial_pose.table,
-                                               self.geometry())
+            self._pose_table = load_pose_table(  # confined to the scenario's folder tree
+                table_path(self.source_dir, self.initial_pose.table), self.geometry())
         return self._pose_table
 
     def sample_initial_pose(self, rng: np.random.Generator) -> Pose:
@@ -472,15 +570,6 @@ class Scenario(_Section):
             f"  plant: servo {self.plant.servo_fmu}, bolt {self.plant.bolt_fmu}",
         ]
         return "\n".join(lines)
-
-
-class _ScenarioYamlLoader(yaml.SafeLoader):
-    """SafeLoader that also reads ``1e-2`` as a float (YAML 1.2; 1.1 makes it a string)."""
-
-
-_ScenarioYamlLoader.add_implicit_resolver(
-    "tag:yaml.org,2002:float", re.compile(r"^[-+]?[0-9][0-9_]*[eE][-+]?[0-9]+$"),
-    list("-+0123456789"))
 
 
 def _fields_at(loc: tuple[str, ...]) -> list[str]:
@@ -537,21 +626,17 @@ def parse_scenario(data: object, source: str = "<scenario>") -> Scenario:
 def load_scenario(path: str | os.PathLike[str]) -> Scenario:
     """Read and validate a scenario YAML file; any problem is one ``ScenarioError``."""
     path = Path(path)
-    try:
-        text = path.read_text(encoding="utf-8")
-    except (OSError, UnicodeDecodeError) as exc:
-        raise ScenarioError(f"{path}: cannot read the scenario file ({exc})") from exc
-    try:
-        data = yaml.load(text, Loader=_ScenarioYamlLoader)  # a SafeLoader subclass
-    except yaml.YAMLError as exc:
-        mark = getattr(exc, "problem_mark", None)
-        where = f"line {mark.line + 1}, column {mark.column + 1}: " if mark else ""
-        problem = getattr(exc, "problem", None) or str(exc)
-        raise ScenarioError(f"{path}: {where}malformed YAML ({problem}); expected a YAML "
-                            f"mapping of scenario fields") from None
+    # YAML 1.2 floats (1e-2, 1.0e6, 2.e5); a regular file of at most MAX_YAML_BYTES
+    data = load_yaml(path, "scenario file", ScenarioError,
+                     "; expected a YAML mapping of scenario fields")
     scenario = parse_scenario(data, source=str(path))
     scenario._source_dir = path.resolve().parent  # relative FMU/table paths start here
-    scenario.pose_table()  # a bad table is an error now, not mid-run
+    try:
+        scenario.pose_table()  # a bad table is an error now, not mid-run
+    except ScenarioError as exc:
+        raise ScenarioError(f"{path}: initial_pose.table = {_show(scenario.initial_pose.table)}"
+                            f": {exc}", field=("initial_pose", "table"),
+                            value=scenario.initial_pose.table, expected=str(exc)) from None
     return scenario
 
 
@@ -566,8 +651,12 @@ def load_default_scenario() -> Scenario:
 
 
 __all__ = [
+    "ALLOW_OUTSIDE_TABLES_ENV",
     "FEASIBILITY_MARGIN_MM",
     "MAX_DRAWS",
+    "MAX_EPISODE_STEPS",
+    "MAX_TABLE_BYTES",
+    "MAX_TABLE_ROWS",
     "EpisodeConfig",
     "InitialPoseConfig",
     "JointConfig",

@@ -333,12 +333,14 @@ def test_zero_ranges_give_the_nominal_pose() -> None:
 
 
 def test_sampling_gives_up_with_a_clear_error(monkeypatch: pytest.MonkeyPatch) -> None:
-    # 0.02 mm clearance: almost no draw in +/-0.4 mm fits, and only 3 draws are allowed.
+    # 0.02 mm clearance, offsets up to it: few draws fit the 0.01 mm margin, 3 are allowed.
     scn = Scenario(name="x", joint=JointConfig(hole_diameter_mm=12.04),
-                   initial_pose=InitialPoseConfig(tilt_max_deg=0.0, offset_max_mm=0.4))
+                   initial_pose=InitialPoseConfig(tilt_max_deg=0.0, offset_max_mm=0.02))
     monkeypatch.setattr(scenario_module, "MAX_DRAWS", 3)
+    rng = np.random.default_rng(0)
     with pytest.raises(ScenarioError, match="no feasible pose in 3 draws"):
-        scn.sample_initial_pose(np.random.default_rng(0))
+        for _ in range(100):
+            scn.sample_initial_pose(rng)
 
 
 def test_clearance_below_sampling_margin(tmp_path: Path) -> None:
