@@ -11,6 +11,11 @@ calls go through FMPy.
 
 Messages the FMU logs are forwarded to the ``twin.fmu`` logger, and the most recent warning or
 error is quoted in the next :class:`FMUCallError`.
+
+Extraction folders live in the temp dir as ``bolttwin-fmu-<pid>-<pidns>-<model>-<random>``;
+``close()`` removes them, but a process killed with SIGKILL cannot, so the first ``CoSimFMU``
+of every process removes those of processes that no longer run
+(:func:`sweep_stale_extractions`; only this user's, only in this PID namespace).
 """
 
 from __future__ import annotations
@@ -18,6 +23,8 @@ from __future__ import annotations
 import ctypes
 import itertools
 import logging
+import os
+import re
 import shutil
 import tempfile
 import weakref
@@ -247,6 +254,8 @@ def _inspect(path: Path) -> Any:
         raise FMUFileError(path, "file not found")
     if path.is_dir():
         raise FMUFileError(path, "is a directory, expected an .fmu (zip) file")
+    if not path.is_file():  # a device or FIFO: zipfile would read it forever
+        raise FMUFileError(path, "not a regular file, expected an .fmu (zip) file")
     try:
         with zipfile.ZipFile(path) as zf:
             names = set(zf.namelist())
@@ -280,6 +289,79 @@ def _inspect(path: Path) -> Any:
     return md
 
 
+# ------------------------------------------------------------------------------ extraction
+
+#: Start of an extraction folder's name in the temp dir (then ``<pid>-<pidns>-``).
+EXTRACT_PREFIX = "bolttwin-fmu-"
+_EXTRACT_NAME = re.compile(re.escape(EXTRACT_PREFIX) + r"(\d+)-(\d+)-.+")
+_swept = False
+
+
+def _pid_namespace() -> int:
+    """Inode of this process's PID namespace (0 where there is no /proc): a PID is only
+    meaningful inside its namespace, e.g. in containers that share a temp dir."""
+    try:
+        return os.stat("/proc/self/ns/pid").st_ino
+    except OSError:
+        return 0
+
+
+def _pid_alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except OSError:  # EPERM: it runs, as another user; anything else: assume it runs
+        return True
+    return True
+
+
+def extraction_prefix(model_identifier: str) -> str:
+    """Name prefix of this process's extraction folders for one model."""
+    return f"{EXTRACT_PREFIX}{os.getpid()}-{_pid_namespace()}-{model_identifier}-"
+
+
+def sweep_stale_extractions(temp_dir: str | Path | None = None) -> list[Path]:
+    """Remove extraction folders left by processes that no longer run (``kill -9``).
+
+    Only folders named ``bolttwin-fmu-<pid>-<pidns>-...`` in ``temp_dir`` (default: the
+    temp dir), owned by this user, of this PID namespace and of a PID that is not running
+    are removed; symbolic links, other names and live processes' folders are never
+    touched. Returns the removed folders.
+    """
+    root = Path(temp_dir if temp_dir is not None else tempfile.gettempdir())
+    namespace, uid, removed = _pid_namespace(), os.getuid(), []
+    try:
+        entries = list(os.scandir(root))
+    except OSError:
+        return removed
+    for entry in entries:
+        match = _EXTRACT_NAME.fullmatch(entry.name)
+        if match is None or int(match.group(2)) != namespace:
+            continue
+        pid = int(match.group(1))
+        try:
+            info = entry.stat(follow_symlinks=False)
+        except OSError:
+            continue
+        if (not entry.is_dir(follow_symlinks=False) or info.st_uid != uid
+                or pid == os.getpid() or _pid_alive(pid)):
+            continue
+        shutil.rmtree(entry.path, ignore_errors=True)  # another sweeper may be at it too
+        removed.append(Path(entry.path))
+    if removed:
+        _log.info("removed %d FMU extraction folder(s) of ended processes in %s",
+                  len(removed), root)
+    return removed
+
+
+def _sweep_once() -> None:
+    global _swept
+    if not _swept:
+        _swept = True
+        sweep_stale_extractions()
+
+
 # ------------------------------------------------------------------------------ the FMU
 
 
@@ -306,7 +388,9 @@ class CoSimFMU:
             for v in md.modelVariables}
 
         if unzip_dir is None:
-            self.unzip_dir = Path(tempfile.mkdtemp(prefix=f"{self.model_identifier}-"))
+            _sweep_once()  # the first extraction of a process cleans up after killed ones
+            self.unzip_dir = Path(tempfile.mkdtemp(prefix=extraction_prefix(
+                self.model_identifier)))
             self._remove_dir = weakref.finalize(self, shutil.rmtree, self.unzip_dir, True)
         else:
             self.unzip_dir = Path(unzip_dir)
