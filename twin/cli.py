@@ -1,16 +1,21 @@
 """``bolttwin`` command line.
 
     bolttwin demo [--scenario FILE] [--episodes N] [--seed S] [--plant fmu|inprocess]
-    bolttwin check-scenario FILE [FILE ...]
+    bolttwin check-scenario FILE [FILE ...] [--no-plant-check]
     bolttwin inspect-fmu FMU [--mapping MAPPING.yaml]
 
 User errors (bad scenario, missing FMU) print one line naming the file and the problem
-and exit with status 2; no traceback.
+and exit with status 2; no traceback. ``check-scenario`` also checks each scenario's plant
+(its FMUs and mapping files, as ``demo`` and ``train`` would) unless ``--no-plant-check``.
+Commands that load scenarios take ``--allow-outside-tables``: a pose table may then lie
+outside the scenario's folder tree (it sets ``BOLTTWIN_ALLOW_OUTSIDE_TABLES=1``, which
+worker processes inherit).
 """
 
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 from collections.abc import Sequence
 from pathlib import Path
@@ -18,7 +23,12 @@ from pathlib import Path
 import numpy as np
 
 from twin.fmu import FMUError
-from twin.scenario import ScenarioError, default_scenario_path, load_scenario
+from twin.scenario import (
+    ALLOW_OUTSIDE_TABLES_ENV,
+    ScenarioError,
+    default_scenario_path,
+    load_scenario,
+)
 
 
 def _fmt_pose(pose: Sequence[float]) -> str:
@@ -33,6 +43,10 @@ def cmd_demo(args: argparse.Namespace) -> int:
     from twin.policies import rule_action
 
     scenario = load_scenario(args.scenario)
+    if args.plant == "fmu":
+        from twin.plant import check_plant
+
+        check_plant(scenario, str(args.scenario))  # errors name the scenario file and field
     env = BoltPostureEnv(scenario, action_type="tree", plant=args.plant)
     print(scenario.summary())
     what = "ServoXY.fmu + BoltExudyn.fmu via FMPy" if args.plant == "fmu" else "in-process"
@@ -65,11 +79,15 @@ def cmd_demo(args: argparse.Namespace) -> int:
 
 
 def cmd_check_scenario(args: argparse.Namespace) -> int:
-    """Validate scenario files and print their summaries."""
+    """Validate scenario files (and their plants) and print their summaries."""
+    from twin.plant import check_plant
+
     status = 0
     for path in args.files:
         try:
             scenario = load_scenario(path)
+            if not args.no_plant_check:
+                check_plant(scenario, str(path))
         except ScenarioError as err:
             print(f"error: {err}", file=sys.stderr)
             status = 2
@@ -122,6 +140,19 @@ def cmd_inspect_fmu(args: argparse.Namespace) -> int:
     return 0
 
 
+def add_table_flag(parser: argparse.ArgumentParser) -> None:
+    """``--allow-outside-tables`` on a command that loads scenarios."""
+    parser.add_argument("--allow-outside-tables", action="store_true",
+                        help="let initial_pose.table name a file outside the scenario's "
+                             f"folder tree (same as {ALLOW_OUTSIDE_TABLES_ENV}=1)")
+
+
+def apply_table_flag(args: argparse.Namespace) -> None:
+    """Pass ``--allow-outside-tables`` on through the environment (workers inherit it)."""
+    if getattr(args, "allow_outside_tables", False):
+        os.environ[ALLOW_OUTSIDE_TABLES_ENV] = "1"
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="bolttwin", description="BoltTwin: co-simulation digital twin of a bolt-tightening "
@@ -133,9 +164,13 @@ def build_parser() -> argparse.ArgumentParser:
     demo.add_argument("--seed", type=int, default=0)
     demo.add_argument("--plant", choices=["fmu", "inprocess"], default="fmu")
     demo.add_argument("--verbose", action="store_true", help="print every move")
+    add_table_flag(demo)
     demo.set_defaults(func=cmd_demo)
-    check = sub.add_parser("check-scenario", help="validate scenario files")
+    check = sub.add_parser("check-scenario", help="validate scenario files and their plants")
     check.add_argument("files", nargs="+", type=Path)
+    check.add_argument("--no-plant-check", action="store_true",
+                       help="do not open the scenario's FMUs and mapping files")
+    add_table_flag(check)
     check.set_defaults(func=cmd_check_scenario)
     inspect = sub.add_parser("inspect-fmu", help="an FMU's interface and a mapping check")
     inspect.add_argument("fmu", type=Path)
@@ -146,9 +181,10 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
+    apply_table_flag(args)
     try:
         return int(args.func(args))
-    except (ScenarioError, FMUError, ValueError) as err:
+    except (ScenarioError, FMUError, ValueError, OSError) as err:  # OSError: a last resort
         print(f"error: {err}", file=sys.stderr)
         return 2
 

@@ -16,9 +16,9 @@ from typing import Protocol
 
 from twin.bolt_model import FMU_PHYSICS_PARAMS, BoltModel, BoltModelParams, BoltPose
 from twin.cosim import Connection, CoSimulation
-from twin.fmu import CoSimFMU
-from twin.mapping import check_binding, resolve_binding
-from twin.scenario import Scenario
+from twin.fmu import CoSimFMU, FMUError
+from twin.mapping import Binding, MappingError, check_binding, resolve_binding
+from twin.scenario import Scenario, ScenarioError
 from twin.servo import ServoXY
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -108,6 +108,33 @@ class InProcessPlant:
 def fmu_dir() -> Path:
     """Folder of the built FMUs (``BOLTTWIN_FMU_DIR`` overrides ``build/fmus``)."""
     return Path(os.environ.get("BOLTTWIN_FMU_DIR", DEFAULT_FMU_DIR))
+
+
+def check_plant(scenario: Scenario, source: str = "<scenario>") -> tuple[Binding, Binding]:
+    """Check the scenario's servo and bolt FMUs as ``FmuPlant`` does, without running them.
+
+    Each role's ``plant.*_fmu`` is resolved (``default``, a ``.fmu``, a mapping file) and
+    ``check_binding`` opens its FMU: file, FMI version, co-simulation, platform binary,
+    every mapped variable, parameter ranges, communication step, ``fmpy validate``. Any
+    problem is a ``ScenarioError`` naming ``source`` (the scenario file) and the field,
+    followed by the problem (which names the mapping file where there is one).
+    """
+    bindings = []
+    for role in ("servo", "bolt"):
+        spec = getattr(scenario.plant, f"{role}_fmu")
+        try:
+            binding = resolve_binding(role, spec, fmu_dir(), scenario.source_dir)
+            if spec == "default" and not binding.fmu_path.exists():
+                raise MappingError(f"{binding.fmu_path}: the shipped FMU is not built; expected "
+                                   "it there: run `make fmus` (or set BOLTTWIN_FMU_DIR)")
+            check_binding(binding, communication_step_s=scenario.plant.communication_step_s)
+        except (MappingError, FMUError) as err:
+            text = str(err).removeprefix(f"<default {role}>: ")  # a .fmu: no mapping to name
+            raise ScenarioError(f"{source}: plant.{role}_fmu = {spec!r}: {text}",
+                                field=("plant", f"{role}_fmu"), value=spec,
+                                expected=text) from None
+        bindings.append(binding)
+    return bindings[0], bindings[1]
 
 
 class FmuPlant:
