@@ -114,21 +114,25 @@ def build_parser() -> argparse.ArgumentParser:
     """
     from agent.evaluate import add_evaluate_parser
     from agent.report import add_report_parser
+    from twin.cli import add_table_flag
     from twin.cli import build_parser as twin_parser
 
     parser = twin_parser()
     sub = next(a for a in parser._actions if isinstance(a, argparse._SubParsersAction))
-    add_train_parser(sub)
-    add_evaluate_parser(sub)
+    add_table_flag(add_train_parser(sub))
+    add_table_flag(add_evaluate_parser(sub))
     add_report_parser(sub)
     return parser
 
 
 def main(argv: Sequence[str] | None = None) -> int:
+    from twin.cli import apply_table_flag
+
     args = build_parser().parse_args(argv)
+    apply_table_flag(args)
     try:
         return int(args.func(args))
-    except (ValueError, FMUError) as err:  # includes ScenarioError: one line, no traceback
+    except (ValueError, FMUError, OSError) as err:  # ScenarioError too; OSError: last resort
         print(f"error: {err}", file=sys.stderr)
         return 2
 

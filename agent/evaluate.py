@@ -225,7 +225,7 @@ def run_episode(env: Any, policy: Policy, scenario: Scenario, task: EvalTask, ep
     values = np.asarray(poses, dtype=np.float32)
     trajectory = pd.DataFrame({"episode_id": episode_id, "scenario": scenario.name,
                                "episode": np.int32(episode),
-                               "step": np.arange(len(poses), dtype=np.int16),
+                               "step": np.arange(len(poses), dtype=np.int32),
                                **{n: values[:, i] for i, n in enumerate(POSE_NAMES)}})
     return row, trajectory
 
@@ -444,6 +444,9 @@ def _check_same(path: Path, out: Path, old: dict[str, Any], new: dict[str, Any])
 def check_out_dir(out: Path, manifest: dict[str, Any]) -> None:
     """Create ``out``; refuse one holding another evaluation; record this one."""
     path = out / MANIFEST
+    if out.exists() and not out.is_dir():
+        raise EvaluateError(f"--out {out}: is a file; expected a folder (new, or one of an "
+                            "earlier run of this evaluation)")
     if path.is_file():
         try:
             old = json.loads(path.read_text(encoding="utf-8"))
@@ -453,9 +456,31 @@ def check_out_dir(out: Path, manifest: dict[str, Any]) -> None:
         _check_same(path, out, old, manifest)
         manifest = {**manifest, **{section: {**(old.get(section) or {}), **manifest[section]}
                                    for section in ("policies", "scenarios")}}
-    (out / PARTS).mkdir(parents=True, exist_ok=True)
-    _write_atomic(path, lambda tmp: tmp.write_text(json.dumps(manifest, indent=2) + "\n",
-                                                   encoding="utf-8"))
+    try:
+        (out / PARTS).mkdir(parents=True, exist_ok=True)
+        _write_atomic(path, lambda tmp: tmp.write_text(json.dumps(manifest, indent=2) + "\n",
+                                                       encoding="utf-8"))
+    except OSError as err:  # a parent that is a file, evaluation.json a folder, no rights
+        raise EvaluateError(f"--out {out}: cannot write {err.filename or path} "
+                            f"({err.strerror or err}); expected a folder this evaluation "
+                            "can write") from None
+
+
+def _discard_unused_out(out: Path, existed: bool, had_manifest: bool) -> None:
+    """After a failed evaluation that finished no task: remove what it created (the
+    manifest, an empty ``parts/``, the folder itself), so no half evaluation is left."""
+    parts = out / PARTS
+    try:
+        if parts.is_dir() and any(parts.iterdir()):
+            return  # finished (or half-written) parts: kept for the resume
+        if parts.is_dir():
+            parts.rmdir()
+        if not had_manifest:
+            (out / MANIFEST).unlink(missing_ok=True)
+        if not existed and out.is_dir() and not any(out.iterdir()):
+            out.rmdir()
+    except OSError:  # cleaning up must not hide the error that got us here
+        pass
 
 
 def _write_atomic(path: Path, write: Callable[[Path], Any]) -> None:
@@ -551,6 +576,11 @@ def plan_evaluation(cfg: EvalConfig) -> EvalPlan:
     """Check the inputs, prepare ``cfg.out`` and find the tasks left to play."""
     _check_config(cfg)
     files = resolve_scenarios(cfg.scenarios)
+    if cfg.plant == "fmu":
+        from twin.plant import check_plant
+
+        for f in files:  # FMUs and mapping files, before any worker starts or file is written
+            check_plant(f.scenario, str(f.path))
     policies = policy_keys(cfg.policies)
     for spec in policies:
         load_policy(spec)  # a bad --policy fails here, not in every worker
@@ -624,6 +654,8 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
     cfg = EvalConfig(args.policy, args.scenarios, args.episodes, args.out, args.seed,
                      args.plant, args.chunk)
     backend: Backend | None = None
+    run: EvalRun | None = None
+    existed, had_manifest = cfg.out.exists(), (cfg.out / MANIFEST).exists()
     try:
         plan = plan_evaluation(cfg)  # user errors before any worker or Ray starts
         backend = make_backend(args.workers, args.ray) if plan.todo else InlineBackend()
@@ -643,6 +675,8 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
     finally:
         if backend is not None:
             backend.close()
+        if run is None:  # failed: leave no evaluation.json or parts/ without a finished task
+            _discard_unused_out(cfg.out, existed, had_manifest)
     print(summary_table(run.results))
     print(f"played {run.episodes_played} episodes in {len(run.played)} tasks "
           f"({backend.name}); reused {len(run.reused)} finished tasks; wrote "

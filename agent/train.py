@@ -33,6 +33,7 @@ import json
 import logging
 import math
 import os
+import shutil
 import subprocess
 import time
 from collections.abc import Callable, Sequence
@@ -497,6 +498,7 @@ def train(scenario_path: str | os.PathLike[str], algo_name: str, total_steps: in
                 "prior_sizes": list(prior_sizes),
                 "env_factory": None if env_factory is None else repr(env_factory)}
     run = _Run(run_dir, algo, scenario, settings)
+    fresh_dir = not run_dir.exists()  # a failed run removes the folder it made (no checkpoint)
     data = _prepare_run_dir(run, resume)
     base: EnvFactory = env_factory or functools.partial(make_twin_env, scenario,
                                                         algo.action_type, plant)
@@ -507,6 +509,8 @@ def train(scenario_path: str | os.PathLike[str], algo_name: str, total_steps: in
     try:
         eval_env = base()  # also tells the spaces of the env actually trained on
         ppo, report = _make_ppo(run, data, scenario_path, prior_sizes, eval_env)
+        if data is not None:
+            _repair_config(run, scenario_path, report)
         if not eval_episodes:
             eval_env.close()
             eval_env = None
@@ -516,12 +520,15 @@ def train(scenario_path: str | os.PathLike[str], algo_name: str, total_steps: in
         run.open_writer(ppo.global_step if data is not None else None)
         _loop(run, ppo, envs, eval_env, stop_after, progress)
         run.save_model(ppo)
+        fresh_dir = False  # done: the folder is the run's
     finally:
         torch.set_num_threads(threads)
         for closable in (envs, eval_env, run.writer):
             if closable is not None:
                 with contextlib.suppress(Exception):  # closing must not hide the real error
                     closable.close()
+        if fresh_dir:
+            _discard_unused_run_dir(run)
     t = run.timing
     return TrainResult(run_dir, algo.name, seed, ppo.global_step, total_steps, run.metrics,
                        run.evals, t["wall_s"], t["env_s"], t["agent_s"], t["eval_s"], report)
@@ -533,11 +540,40 @@ def _prepare_run_dir(run: _Run, resume: bool) -> dict[str, Any] | None:
         data = load_checkpoint(run.checkpoint)
         run.check_resumable(data)
         return data
+    if run.run_dir.exists() and not run.run_dir.is_dir():
+        raise ValueError(f"run dir {str(run.run_dir)!r} is a file: expected a folder for the "
+                         "run (new, or empty)")
     if run.checkpoint.exists():
         raise ValueError(f"run dir {str(run.run_dir)!r} already holds checkpoint.pt: pass "
                          "resume=True (--resume) to continue it, or choose another run dir")
-    run.run_dir.mkdir(parents=True, exist_ok=True)
+    try:
+        run.run_dir.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:  # a parent that is a file, no rights
+        reason = exc.strerror or exc
+        raise ValueError(f"run dir {str(run.run_dir)!r}: cannot create it ({reason}); "
+                         "expected a folder that can be written") from None
     return None
+
+
+def _discard_unused_run_dir(run: _Run) -> None:
+    """A failed fresh run: remove the folder ``train`` created unless it holds a checkpoint
+    (then it can be resumed), so no empty or half-made run folder is left."""
+    if not run.checkpoint.exists():
+        shutil.rmtree(run.run_dir, ignore_errors=True)
+
+
+def _repair_config(run: _Run, scenario_path: Path, prior: PriorReport | None) -> None:
+    """On resume: a missing or corrupt ``config.json`` is written again (from this run's
+    settings, which the checkpoint has just matched), with a warning, so the folder stays
+    a run that ``evaluate --policy`` can load."""
+    path = run.run_dir / "config.json"
+    try:
+        ok = isinstance(json.loads(path.read_text(encoding="utf-8")), dict)
+    except (OSError, ValueError):  # ValueError: bad JSON or not UTF-8
+        ok = False
+    if not ok:
+        log.warning("%s: missing or corrupt; written again from the run's settings", path)
+        run.write_config(scenario_path, prior)
 
 
 def _make_ppo(run: _Run, data: dict[str, Any] | None, scenario_path: Path,
