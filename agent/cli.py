@@ -4,6 +4,7 @@
     bolttwin train --scenario FILE --algo NAME [--steps N] [--seed S] [--envs N]
                    [--run-dir DIR] [--resume] [--plant fmu|inprocess]
                    [--eval-every N] [--eval-episodes N] [--no-progress]
+                   [--allow-outside-tables]
 
 Hooked into ``twin/cli.py`` by ``add_train_parser(sub)``; also runs on its own as
 ``python -m agent.cli train ...``. Bad input raises ``ValueError`` (a scenario problem a

@@ -200,11 +200,25 @@ def resolve_binding(role: str, spec: str, default_dir: Path, base_dir: Path) -> 
                        f".yaml mapping file")
 
 
+def open_fmu(binding: Binding) -> CoSimFMU:
+    """The binding's FMU as a ``CoSimFMU``. A file problem (not a zip, Model Exchange only,
+    no binary...) of a mapping file's FMU is a ``MappingError`` naming the mapping file and
+    its ``fmu`` field; of a default or plain ``.fmu`` binding, the ``FMUFileError``."""
+    try:
+        return CoSimFMU(binding.fmu_path, binding.role)
+    except FMUFileError as err:
+        if binding.source.startswith("<"):
+            raise
+        raise MappingError(f"{binding.source}: fmu = {str(binding.fmu_path)!r}: "
+                           f"{err.reason}") from None
+
+
 def check_binding(binding: Binding, fmu: CoSimFMU | None = None,
                   communication_step_s: float | None = None) -> list[str]:
     """Validate a binding against its FMU before any run; returns FMPy's notes.
 
-    Raises ``MappingError`` (or ``FMUFileError``) naming the mapping file and field.
+    Raises ``MappingError`` (``FMUFileError`` for a binding without a mapping file)
+    naming the mapping file and field.
     """
     from fmpy.validation import validate_fmu
 
@@ -212,7 +226,7 @@ def check_binding(binding: Binding, fmu: CoSimFMU | None = None,
     if not binding.fmu_path.exists():
         raise MappingError(f"{src}: fmu = {str(binding.fmu_path)!r}: file not found")
     own = fmu is None
-    fmu = fmu or CoSimFMU(binding.fmu_path, binding.role)
+    fmu = fmu or open_fmu(binding)
     try:
         checks = [("inputs", "input", binding.inputs),
                   ("outputs", "output", binding.outputs),
@@ -272,4 +286,4 @@ def _require(fmu: CoSimFMU, src: str, field_path: str, variable: str, causality:
 
 
 __all__ = ["Binding", "FMUError", "FMUFileError", "MappingError", "check_binding",
-           "load_mapping", "resolve_binding"]
+           "load_mapping", "open_fmu", "resolve_binding"]

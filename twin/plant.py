@@ -16,8 +16,8 @@ from typing import Protocol
 
 from twin.bolt_model import FMU_PHYSICS_PARAMS, BoltModel, BoltModelParams, BoltPose
 from twin.cosim import Connection, CoSimulation
-from twin.fmu import CoSimFMU, FMUError
-from twin.mapping import Binding, MappingError, check_binding, resolve_binding
+from twin.fmu import FMUError
+from twin.mapping import Binding, MappingError, check_binding, open_fmu, resolve_binding
 from twin.scenario import Scenario, ScenarioError
 from twin.servo import ServoXY
 
@@ -153,8 +153,7 @@ class FmuPlant:
         base = base_dir or scenario.source_dir
         self.servo = resolve_binding("servo", pl.servo_fmu, fmu_dir(), base)
         self.bolt = resolve_binding("bolt", pl.bolt_fmu, fmu_dir(), base)
-        components = {"servo": CoSimFMU(self.servo.fmu_path, "servo"),
-                      "bolt": CoSimFMU(self.bolt.fmu_path, "bolt")}
+        components = {"servo": open_fmu(self.servo), "bolt": open_fmu(self.bolt)}
         try:
             for binding in (self.servo, self.bolt):
                 check_binding(binding, components[binding.role], pl.communication_step_s)

@@ -7,7 +7,6 @@ from pathlib import Path
 import pytest
 
 from twin.cli import main as cli
-from twin.fmu import FMUFileError
 from twin.mapping import MappingError, check_binding, load_mapping, resolve_binding
 
 MAPPINGS = Path(__file__).resolve().parents[2] / "scenarios" / "mappings"
@@ -56,7 +55,7 @@ def test_missing_fmu_file(tmp_path: Path) -> None:
 def test_corrupt_fmu_zip(tmp_path: Path) -> None:
     (tmp_path / "Broken.fmu").write_bytes(b"this is not a zip archive")
     path = write(tmp_path, GOOD.replace('"{fmu_dir}/ServoXY.fmu"', "Broken.fmu"))
-    with pytest.raises(FMUFileError, match=r"Broken\.fmu"):
+    with pytest.raises(MappingError, match=r"m\.yaml: fmu = '.*Broken\.fmu': not a valid zip"):
         check_binding(load_mapping(path))
 
 

@@ -45,7 +45,8 @@ def test_gasket_raises_the_bearing_plane() -> None:
     assert face[2] == pytest.approx(2.0)
 
 
-def test_check_scenario_cli_prints_the_clearance(capsys: pytest.CaptureFixture[str]) -> None:
+def test_check_scenario_cli_prints_the_clearance(capsys: pytest.CaptureFixture[str],
+                                                 fmu_dir: Path) -> None:  # checks the plant
     assert cli(["check-scenario", str(LIBRARY[0])]) == 0
     out = capsys.readouterr().out
     assert "max tilt" in out and "sampled poses" in out
