@@ -15,7 +15,7 @@ $(STAMP): pyproject.toml | $(PY)
 	$(PY) -m pip install -q -e '.[dev]'
 	touch $(STAMP)
 
-$(FMUS): $(STAMP) $(shell find fmus twin -name '*.py' -o -name '*.c' -o -name '*.h' -o -name '*.txt' -o -name '*.xml' 2>/dev/null)
+$(FMUS): $(STAMP) $(shell find fmus twin -name '*.py' -o -name '*.c' -o -name '*.cpp' -o -name '*.h' -o -name '*.txt' -o -name '*.xml' 2>/dev/null)
 	$(PY) fmus/build.py --out build/fmus
 	touch $(FMUS)
 

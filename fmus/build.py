@@ -5,7 +5,9 @@
 
 ``BUILDERS`` maps an FMU name to a function ``build(out_dir) -> path of the .fmu``. C FMUs are
 compiled with cmake + gcc against FMPy's bundled FMI headers, in a throw-away build folder
-under ``build/`` (never /tmp, so concurrent builds of different checkouts stay apart).
+under ``build/`` (never /tmp, so concurrent builds of different checkouts stay apart). The
+bolt model's compiled contact law (``twin/contact``, C++) is built the same way into
+``build/contact/`` (where the in-process model loads it) and bundled into BoltExudyn.
 """
 
 from __future__ import annotations
@@ -13,6 +15,7 @@ from __future__ import annotations
 import argparse
 import importlib.util
 import os
+import shutil
 import subprocess
 import sys
 import tempfile
@@ -23,6 +26,8 @@ from pathlib import Path
 FMUS_DIR = Path(__file__).resolve().parent
 REPO_DIR = FMUS_DIR.parent
 BUILD_DIR = REPO_DIR / "build"
+CONTACT_SOURCES = REPO_DIR / "twin" / "contact"
+CONTACT_LIBRARY = BUILD_DIR / "contact" / "bolt_contact.so"
 
 #: Fixed timestamp for the archive members, so rebuilding unchanged sources gives the same zip.
 _ZIP_DATE = (1980, 1, 1, 0, 0, 0)
@@ -109,6 +114,24 @@ def build_cmake_fmu(src_dir: Path, model_identifier: str, out_dir: Path,
         return write_fmu(Path(out_dir) / f"{model_identifier}.fmu", files)
 
 
+def build_contact_library(target: Path = CONTACT_LIBRARY) -> Path:
+    """``bolt_contact.so``: the bolt model's contact law and its Jacobian (C++, ctypes)."""
+    BUILD_DIR.mkdir(parents=True, exist_ok=True)
+    with tempfile.TemporaryDirectory(prefix="cmake-contact-", dir=BUILD_DIR) as tmp:
+        _run(["cmake", "-S", str(CONTACT_SOURCES), "-B", tmp, "-DCMAKE_BUILD_TYPE=Release"],
+             "bolt_contact: cmake configure")
+        _run(["cmake", "--build", tmp, "--parallel", "2"], "bolt_contact: cmake build")
+        built = Path(tmp) / "lib" / target.name
+        if not built.is_file():
+            raise BuildError(f"bolt_contact: cmake did not produce {built}")
+        # Replace atomically: a running process may have the old library mapped.
+        target.parent.mkdir(parents=True, exist_ok=True)
+        part = target.with_name(target.name + ".part")
+        shutil.copy2(built, part)
+        os.replace(part, target)
+    return target
+
+
 def build_servo(out_dir: Path) -> Path:
     """ServoXY: the x-y servo stage (C, FMI 2.0 co-simulation)."""
     return build_cmake_fmu(FMUS_DIR / "servo_xy", "ServoXY", out_dir,
@@ -128,8 +151,10 @@ def build_faulty(out_dir: Path) -> Path:
                            sources=("faulty.c", "faulty.h"))
 
 
-def _optional_builder(path: Path, func_name: str) -> Callable[[Path], Path]:
-    """Builder defined in another file, imported by path only when it runs.
+def _optional_builder(path: Path, func_name: str, **kwargs: Callable[[], Path]
+                      ) -> Callable[[Path], Path]:
+    """Builder defined in another file, imported by path only when it runs; each keyword
+    argument is built first (``name=builder``) and passed on as ``name=path``.
 
     Importing lazily keeps ``--only ServoXY`` working even while that file is broken.
     """
@@ -142,7 +167,7 @@ def _optional_builder(path: Path, func_name: str) -> Callable[[Path], Path]:
         func = getattr(module, func_name, None)
         if not callable(func):
             raise BuildError(f"{path} defines no function {func_name}(out_dir)")
-        return Path(func(Path(out_dir)))
+        return Path(func(Path(out_dir), **{name: dep() for name, dep in kwargs.items()}))
 
     build.__doc__ = f"{func_name}() from {path.relative_to(REPO_DIR)}"
     return build
@@ -154,7 +179,8 @@ BUILDERS: dict[str, Callable[[Path], Path]] = {"ServoXY": build_servo,
 
 _BOLT_BUILD = FMUS_DIR / "bolt_exudyn" / "build.py"
 if _BOLT_BUILD.is_file():
-    BUILDERS["BoltExudyn"] = _optional_builder(_BOLT_BUILD, "build_bolt")
+    BUILDERS["BoltExudyn"] = _optional_builder(_BOLT_BUILD, "build_bolt",
+                                               contact_library=build_contact_library)
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -17,7 +17,10 @@ Physics (SI units inside Exudyn, mm/deg/N at this module's interface):
   regularised Coulomb friction, applied as one generalized force on the bolt's node
   (``ObjectGenericODE2`` with force and Jacobian user functions). Exudyn's own contact
   objects were tried first; their discontinuous stick/slip iteration failed to converge
-  at every grazing contact and friction reversal.
+  at every grazing contact and friction reversal. The Python class is the readable
+  reference; the model runs the same law compiled (``twin/contact/bolt_contact.cpp``,
+  C++ through ctypes, built by ``make``, shipped in the FMU's resources), whose exact
+  Jacobian comes from forward-mode differentiation of that code.
 * **Socket**: an ``ObjectConnectorRigidBodySpringDamper`` between the shaft (ground
   marker whose offset follows the servo position, linearly interpolated inside each
   communication step) and the head centre: lateral, axial and rotational stiffness.
@@ -30,17 +33,19 @@ Physics (SI units inside Exudyn, mm/deg/N at this module's interface):
   counter-force and counter-moment), so the placed pose is an exact equilibrium.
 
 Time integration: Exudyn's implicit solver as damped Newmark (the bolt's millisecond
-modes are of no interest, the servo moves over tens of ms) with modified Newton (Jacobian
-supplied by finite differences of the contact force, skipped when no contact is near),
-initialised once per episode and advanced incrementally by moving the solver's end time.
+modes are of no interest, the servo moves over tens of ms) with modified Newton (the
+contact force's Jacobian supplied by the compiled law), initialised once per episode and
+advanced incrementally by moving the solver's end time.
 """
 
 from __future__ import annotations
 
+import ctypes
 import math
 import weakref
 from dataclasses import dataclass, replace
-from typing import Any, NamedTuple
+from pathlib import Path
+from typing import Any, Literal, NamedTuple
 
 import exudyn as exu
 import exudyn.itemInterface as eii
@@ -111,6 +116,10 @@ class BoltModelParams:
     newmark_gamma: float = 0.8
     """Newmark gamma (> 0.5 damps the bolt's millisecond modes; beta = (gamma+1/2)^2/4).
     Newmark keeps no algorithmic state, so a restored FMU state continues bit-exactly."""
+    contact_law: Literal["compiled", "python"] = "compiled"
+    """``compiled``: the contact law and its exact Jacobian from ``twin/contact`` (C++,
+    built by ``make``); ``python``: the reference :class:`ContactModel` with a
+    finite-difference Jacobian (same physics, about 10x slower)."""
 
 
 def _penalty(delta: float, width: float) -> float:
@@ -243,6 +252,147 @@ class ContactModel:
             bearing.append(fn)
         return Wrench((fx, fy, fz), (tx, ty, tz), tuple(wall), tuple(bearing))
 
+    def generalized(self, ref: Vec3, q: Vec3, q_t: Vec3) -> list[float]:
+        """Generalized contact force on an Rxyz node's coordinates ``(x, y, z, a0, a1, a2)``
+        (relative to the node's reference coordinates ``ref``) and their velocities."""
+        rot, g_mat = _rot_xyz_and_g(ref[3] + q[3], ref[4] + q[4], ref[5] + q[5])
+        omega = [g_mat[i][0] * q_t[3] + g_mat[i][1] * q_t[4] + g_mat[i][2] * q_t[5]
+                 for i in range(3)]
+        w = self.wrench((ref[0] + q[0], ref[1] + q[1], ref[2] + q[2]), rot,
+                        (q_t[0], q_t[1], q_t[2]), omega)
+        t = w.torque
+        return [*w.force, *(g_mat[0][j] * t[0] + g_mat[1][j] * t[1] + g_mat[2][j] * t[2]
+                            for j in range(3))]
+
+
+# ---------------------------------------------------------------------- compiled contact law
+CONTACT_LIBRARY = "bolt_contact.so"
+_CONTACT_ABI_VERSION = 1  # BT_ABI_VERSION in twin/contact/bolt_contact.h
+_MAX_RIM = 64  # BT_MAX_RIM
+_HERE = Path(__file__).resolve().parent
+_CONTACT_SOURCES = _HERE / "contact"  # present in the repository, not in the FMU
+
+
+class _CContact(ctypes.Structure):
+    """``bt_contact`` of ``twin/contact/bolt_contact.h``."""
+
+    _fields_ = [*((name, ctypes.c_double) for name in (
+        "clearance_m", "r_shank_m", "plate_z_m", "k_wall", "c_wall", "k_bearing", "c_bearing",
+        "mu_wall", "mu_bearing", "v_reg", "width_m")),
+        ("ref", ctypes.c_double * 6), ("n_edges", ctypes.c_int), ("n_rim", ctypes.c_int),
+        ("edge_z_m", ctypes.c_double * 2), ("rim_local", (ctypes.c_double * 2) * _MAX_RIM)]
+
+
+def contact_library_path() -> Path:
+    """The compiled contact law: beside this module (inside the BoltExudyn FMU's resources)
+    or in the repository's ``build/contact`` (built by ``make``)."""
+    bundled = _HERE / CONTACT_LIBRARY
+    if bundled.is_file():
+        return bundled
+    built = _HERE.parent / "build" / "contact" / CONTACT_LIBRARY
+    if not built.is_file():
+        raise BoltModelError(f"the compiled contact law {built} is missing: build it with "
+                             "`make fmus` (or use contact_law='python')")
+    sources = [f for f in _CONTACT_SOURCES.glob("*") if f.suffix in (".cpp", ".h", ".txt")]
+    if any(f.stat().st_mtime > built.stat().st_mtime for f in sources):
+        raise BoltModelError(f"{built} is older than its sources in {_CONTACT_SOURCES}: "
+                             "rebuild it with `make fmus`")
+    return built
+
+
+_LIBRARY: list[ctypes.CDLL] = []  # loaded once per process
+
+
+def _contact_library() -> ctypes.CDLL:
+    if _LIBRARY:
+        return _LIBRARY[0]
+    path = contact_library_path()
+    lib = ctypes.CDLL(str(path))
+    lib.bt_abi_version.restype = ctypes.c_int
+    lib.bt_abi_version.argtypes = []
+    if lib.bt_abi_version() != _CONTACT_ABI_VERSION:
+        raise BoltModelError(f"{path} was built from another bt_contact layout "
+                             f"(ABI {lib.bt_abi_version()}, expected {_CONTACT_ABI_VERSION})")
+    d, p, i = ctypes.c_double, ctypes.c_void_p, ctypes.c_int
+    for name, args, res in (("bt_wrench", [p] * 8, i),
+                            ("bt_generalized_force", [p, *[d] * 12, p], i),
+                            ("bt_generalized_jacobian", [p, p, p, d, d, p], i),
+                            ("bt_deepest_penetration", [p, p, p], None)):
+        fn = getattr(lib, name)
+        fn.argtypes, fn.restype = args, res
+    _LIBRARY.append(lib)
+    return lib
+
+
+class CompiledContact:
+    """:class:`ContactModel` compiled (``twin/contact/bolt_contact.cpp``, through ctypes).
+
+    Same law, same operation order (agrees with the reference to rounding), plus its exact
+    Jacobian by forward-mode differentiation. Each call costs about 2 us (ctypes) instead
+    of 12 us (Python) for the force and 150 us for the finite-difference Jacobian.
+    """
+
+    def __init__(self, model: ContactModel) -> None:
+        if len(model.rim_local) > _MAX_RIM or len(model.edge_z_m) > 2:
+            raise ValueError(f"the compiled contact law takes at most {_MAX_RIM} rim points "
+                             "and 2 hole edges")
+        self.model = model
+        lib = _contact_library()
+        c = self._c = _CContact()
+        for name, _ in _CContact._fields_[:11]:
+            setattr(c, name, getattr(model, name))
+        c.n_edges, c.n_rim = len(model.edge_z_m), len(model.rim_local)
+        c.edge_z_m[:len(model.edge_z_m)] = model.edge_z_m
+        for i, (bx, by) in enumerate(model.rim_local):
+            c.rim_local[i][0], c.rim_local[i][1] = bx, by
+        self._addr = ctypes.addressof(c)
+        self._out = (ctypes.c_double * 6)()
+        self._out_addr = ctypes.addressof(self._out)
+        self._jac = (ctypes.c_double * 36)()
+        self._jac_np = np.ctypeslib.as_array(self._jac).reshape(6, 6)
+        self._q = (ctypes.c_double * 6)()
+        self._q_t = (ctypes.c_double * 6)()
+        self._force = lib.bt_generalized_force
+        self._jacobian = lib.bt_generalized_jacobian
+        self._wrench = lib.bt_wrench
+        self._penetration = lib.bt_deepest_penetration
+        self._pen = (ctypes.c_double * 2)()
+
+    def set_reference(self, ref: Vec3) -> None:
+        """Reference coordinates of the node the generalized force acts on."""
+        self._c.ref[:] = [float(v) for v in ref]
+
+    def generalized(self, q: Vec3, q_t: Vec3) -> list[float]:
+        """:meth:`ContactModel.generalized` at the reference set by :meth:`set_reference`."""
+        self._force(self._addr, *q, *q_t, self._out_addr)
+        return self._out[:]
+
+    def jacobian(self, q: Vec3, q_t: Vec3, f_q: float, f_qt: float) -> np.ndarray:
+        """``-(f_q dF/dq + f_qt dF/dq_t)`` (Exudyn's jacobianUserFunction); a view into a
+        buffer the next call overwrites."""
+        self._q[:], self._q_t[:] = q, q_t
+        self._jacobian(self._addr, self._q, self._q_t, f_q, f_qt, self._jac)
+        return self._jac_np
+
+    def deepest_penetration(self, q: Vec3) -> tuple[float, float]:
+        """Deepest penetration (m, negative: clear) at the hole edges and the bearing rim
+        with the node at ``q``."""
+        self._q[:] = q
+        self._penetration(self._addr, self._q, self._pen)
+        return self._pen[0], self._pen[1]
+
+    def wrench(self, pos: Vec3, rot: Mat3, vel: Vec3, omega: Vec3) -> Wrench:
+        """:meth:`ContactModel.wrench`, compiled."""
+        dbl = ctypes.c_double
+        n_e, n_r = len(self.model.edge_z_m), len(self.model.rim_local)
+        wall, bearing = (dbl * n_e)(), (dbl * n_r)()
+        r = np.asarray(rot, dtype=float).reshape(9)
+        self._wrench(self._addr, (dbl * 3)(*pos), (dbl * 9)(*r), (dbl * 3)(*vel),
+                     (dbl * 3)(*omega), self._out, wall, bearing)
+        out = self._out
+        return Wrench((out[0], out[1], out[2]), (out[3], out[4], out[5]), tuple(wall),
+                      tuple(bearing))
+
 
 #: Parameters the BoltExudyn FMU exposes besides the geometry (the rest are numerics).
 FMU_PHYSICS_PARAMS = ("friction_wall", "friction_bearing", "socket_stiffness_n_per_mm",
@@ -284,6 +434,8 @@ class BoltModel:
         self._float = np.zeros(2)  # float orientation (tilt about x, y) relative to placement
         self._placement: BoltPose | None = None
         self.contact = ContactModel.from_params(params)
+        self._compiled = CompiledContact(self.contact) if params.contact_law == "compiled" \
+            else None
 
     # ------------------------------------------------------------------ building
     def _make_settings(self) -> Any:
@@ -439,21 +591,30 @@ class BoltModel:
         evaluated on the current Newton iterate, with its Jacobian supplied, converges.
         """
         ref = [float(v) for v in mbs.GetNodeParameter(node, "referenceCoordinates")]
+        if self._compiled is not None:
+            compiled = self._compiled
+            compiled.set_reference(ref)
+            generalized, jacobian = compiled.generalized, compiled.jacobian
+
+            def force(mbs: Any, t: float, item: int, q: Any, q_t: Any) -> list[float]:
+                return generalized(q, q_t)
+
+            def jac(mbs: Any, t: float, item: int, q: Any, q_t: Any, f_ode2: float,
+                    f_ode2_t: float) -> np.ndarray:
+                return jacobian(q, q_t, f_ode2, f_ode2_t)
+        else:
+            force, jac = self._reference_contact_functions(ref)
+        return mbs.AddObject(eii.ObjectGenericODE2(
+            # Zero mass: the ObjectRigidBody on the same node carries the inertia.
+            nodeNumbers=[node], massMatrix=np.zeros((6, 6)), forceUserFunction=force,
+            jacobianUserFunction=jac))
+
+    def _reference_contact_functions(self, ref: list[float]) -> tuple[Any, Any]:
+        """Force and finite-difference Jacobian user functions of the Python reference law."""
         contact = self.contact
 
-        def generalized(q: Any, q_t: Any) -> list[float]:
-            """Generalized contact forces on the node's (x, y, z, rx, ry, rz) coordinates."""
-            rot, g_mat = _rot_xyz_and_g(ref[3] + q[3], ref[4] + q[4], ref[5] + q[5])
-            omega = [g_mat[i][0] * q_t[3] + g_mat[i][1] * q_t[4] + g_mat[i][2] * q_t[5]
-                     for i in range(3)]
-            w = contact.wrench((ref[0] + q[0], ref[1] + q[1], ref[2] + q[2]), rot,
-                               (q_t[0], q_t[1], q_t[2]), omega)
-            t = w.torque
-            return [*w.force, *(g_mat[0][j] * t[0] + g_mat[1][j] * t[1] + g_mat[2][j] * t[2]
-                                for j in range(3))]
-
         def force(mbs: Any, t: float, item: int, q: Any, q_t: Any) -> list[float]:
-            return generalized(list(q), list(q_t))
+            return contact.generalized(ref, q, q_t)
 
         def clear_of_contact(q: list[float], margin: float = 1e-6) -> bool:
             rot, _ = _rot_xyz_and_g(ref[3] + q[3], ref[4] + q[4], ref[5] + q[5])
@@ -468,21 +629,18 @@ class BoltModel:
             jac = np.zeros((6, 6))
             if clear_of_contact(q):  # no force nearby: skip the 13 evaluations
                 return jac
-            f0 = np.asarray(generalized(q, q_t))
+            f0 = np.asarray(contact.generalized(ref, q, q_t))
             for vec, fac, eps in ((q, f_ode2, 1e-9), (q_t, f_ode2_t, 1e-6)):
                 if fac == 0.0:
                     continue
                 for i in range(6):
                     orig = vec[i]
                     vec[i] = orig + eps
-                    jac[:, i] -= fac * (np.asarray(generalized(q, q_t)) - f0) / eps
+                    jac[:, i] -= fac * (np.asarray(contact.generalized(ref, q, q_t)) - f0) / eps
                     vec[i] = orig
             return jac
 
-        return mbs.AddObject(eii.ObjectGenericODE2(
-            # Zero mass: the ObjectRigidBody on the same node carries the inertia.
-            nodeNumbers=[node], massMatrix=np.zeros((6, 6)), forceUserFunction=force,
-            jacobianUserFunction=jacobian))
+        return force, jacobian
 
     # ------------------------------------------------------------------ stepping
     def _pre_step(self, mbs: Any, t: float) -> bool:

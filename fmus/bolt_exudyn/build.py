@@ -1,4 +1,5 @@
-"""Build BoltExudyn.fmu with pythonfmu, bundling the model source from ``twin/``."""
+"""Build BoltExudyn.fmu with pythonfmu, bundling the model source from ``twin/`` and the
+compiled contact law (``bolt_contact.so``, built by ``fmus/build.py``) beside it."""
 
 from __future__ import annotations
 
@@ -13,8 +14,8 @@ ROOT = HERE.parent.parent
 MODEL_SOURCES = ("geometry.py", "bolt_model.py")
 
 
-def build_bolt(out_dir: Path) -> Path:
-    """Build ``out_dir/BoltExudyn.fmu``; returns its path."""
+def build_bolt(out_dir: Path, contact_library: Path) -> Path:
+    """Build ``out_dir/BoltExudyn.fmu`` around ``contact_library``; returns its path."""
     out_dir = Path(out_dir).resolve()
     stage = out_dir / "_stage_bolt"
     if stage.exists():
@@ -25,6 +26,8 @@ def build_bolt(out_dir: Path) -> Path:
     (package / "__init__.py").write_text('"""Bolt model sources bundled by fmus/bolt_exudyn."""\n')
     for name in MODEL_SOURCES:
         shutil.copy2(ROOT / "twin" / name, package / name)
+    # twin/bolt_model.py loads the library from its own folder first: the FMU's resources.
+    shutil.copy2(contact_library, package / Path(contact_library).name)
     shutil.copy2(HERE / "BoltExudyn.py", stage / "BoltExudyn.py")
     # Build beside the target and rename: a reader never sees a half-written archive.
     part = out_dir / "BoltExudyn.fmu.part"

@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import os
+import subprocess
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -98,3 +101,38 @@ def test_fmu_state_restore_continues_the_trajectory(bolt: CoSimFMU) -> None:
         runs.append(np.array(rows))
     assert sim.k == 15
     np.testing.assert_allclose(runs[0], runs[1], rtol=0, atol=1e-7)
+
+
+FRESH_RUN = """
+import sys
+import numpy as np
+from fmpy import simulate_fmu
+shaft = np.array([(0.0, 0.0, 0.0), (0.2, -1.2, 0.4)],
+                 dtype=[("time", float), ("shaft_x_mm", float), ("shaft_y_mm", float)])
+res = simulate_fmu(sys.argv[1], stop_time=0.3, step_size=0.01, input=shaft,
+                   start_values={"theta_xz0_deg": 2.5, "theta_yz0_deg": -1.0, "s_x0_mm": 0.45,
+                                 "s_y0_mm": -0.1},
+                   output=["theta_xz_deg", "contact_force_n"])
+model = sys.modules["twin.bolt_model"]
+print(model.__file__)
+print(model._LIBRARY[0]._name)
+print(max(res["contact_force_n"]), res["theta_xz_deg"][-1])
+"""
+
+
+def test_fmu_runs_from_its_own_files(fmu_path, tmp_path: Path  # type: ignore[no-untyped-def]
+                                     ) -> None:
+    """A fresh process (no twin imported, no build/ folder in reach): the model source and
+    the compiled contact law both come from the FMU's resources."""
+    fmu = tmp_path / "BoltExudyn.fmu"
+    fmu.write_bytes(fmu_path("BoltExudyn").read_bytes())
+    env = {k: v for k, v in os.environ.items() if k != "PYTHONPATH"}
+    proc = subprocess.run([sys.executable, "-c", FRESH_RUN, str(fmu)], cwd=tmp_path, env=env,
+                          capture_output=True, text=True, timeout=120, check=False)
+    assert proc.returncode == 0, proc.stderr
+    module, library, values = proc.stdout.strip().splitlines()[-3:]
+    for path in (module, library):
+        assert "resources/twin/" in path and not path.startswith(str(Path.cwd()))
+    assert library.endswith("bolt_contact.so")
+    max_force, tilt = map(float, values.split())
+    assert max_force > 0.0 and tilt < 0.5 * POSE.theta_xz_deg  # contact, tilt corrected
