@@ -401,6 +401,20 @@ FMU_PHYSICS_PARAMS = ("friction_wall", "friction_bearing", "socket_stiffness_n_p
                       "washer_stiffness_n_per_mm", "time_step_s")
 
 
+class BoltOutputs(NamedTuple):
+    """What the model reports after a step (true values; units in the names)."""
+
+    pose: BoltPose
+    wall_force_n: float
+    """Sum of the normal forces at the hole edges."""
+    bearing_force_n: float
+    """Sum of the normal forces at the bearing rim points."""
+    wall_penetration_mm: float
+    """Deepest penetration of the shank into a hole edge (0 if clear)."""
+    bearing_penetration_mm: float
+    """Deepest penetration of the bearing rim into the plate (0 if clear)."""
+
+
 @dataclass
 class _Handles:
     """Exudyn item indices of one built model."""
@@ -427,12 +441,14 @@ class BoltModel:
         self._solver: Any = None
         self._settings = self._make_settings()
         self.time_s = 0.0
-        self._shaft0_mm = np.zeros(2)  # shaft position at the start of the current step
-        self._shaft1_mm = np.zeros(2)  # ... and at its end
+        self._shaft0_mm = (0.0, 0.0)  # shaft position at the start of the current step
+        self._shaft1_mm = (0.0, 0.0)  # ... and at its end
+        self._shaft_ref_mm = (0.0, 0.0)  # ... and at reset (socket resting on the head)
         self._t0 = 0.0
         self._h = 0.0
-        self._float = np.zeros(2)  # float orientation (tilt about x, y) relative to placement
+        self._float = (0.0, 0.0)  # float orientation (tilt about x, y) relative to placement
         self._placement: BoltPose | None = None
+        self._outputs: BoltOutputs | None = None
         self.contact = ContactModel.from_params(params)
         self._compiled = CompiledContact(self.contact) if params.contact_law == "compiled" \
             else None
@@ -496,10 +512,10 @@ class BoltModel:
                              f"max tilt {g.max_tilt_deg:.2f} deg)")
         self._placement = BoltPose(*map(float, pose))
         self._build(self._placement)
-        self._shaft_ref_mm = np.asarray(shaft_xy_mm, dtype=float)
-        self._shaft0_mm = self._shaft_ref_mm.copy()
-        self._shaft1_mm = self._shaft_ref_mm.copy()
-        self._float = np.zeros(2)
+        self._outputs = None
+        self._shaft_ref_mm = _xy(shaft_xy_mm)
+        self._shaft0_mm = self._shaft1_mm = self._shaft_ref_mm
+        self._float = (0.0, 0.0)
         self.time_s = 0.0
         self._t0, self._h = 0.0, 0.0
         ti = self._settings.timeIntegration
@@ -518,6 +534,7 @@ class BoltModel:
         self._mbs = mbs
         rot, face = self.placement(pose)
         self._rot0 = rot
+        self._axis0 = [float(v) for v in rot[:, 2]]
         inertia = self._inertia()
         mass = inertia.Mass()
         info = mbs.CreateRigidBody(inertia=inertia, referencePosition=face.tolist(),
@@ -561,7 +578,10 @@ class BoltModel:
         mbs.SetPreStepUserFunction(pre_step)
         mbs.Assemble()
         self._handles = _Handles(body, node, socket, contact)
-        self._socket_rot_k = p.socket_rot_stiffness_nmm_per_deg * 1e-3 * 180.0 / math.pi
+        socket_rot_k = p.socket_rot_stiffness_nmm_per_deg * 1e-3 * 180.0 / math.pi
+        self._play_rad = math.radians(p.socket_angular_play_deg)
+        self._slip_rad = p.socket_slip_moment_nmm * 1e-3 / socket_rot_k  # elastic range
+        self._ref = [float(v) for v in mbs.GetNodeParameter(node, "referenceCoordinates")]
 
     def _socket_stiffness(self) -> np.ndarray:
         p = self.params
@@ -644,38 +664,40 @@ class BoltModel:
 
     # ------------------------------------------------------------------ stepping
     def _pre_step(self, mbs: Any, t: float) -> bool:
-        """Shaft position (linear within the communication step) and socket float update."""
+        """Shaft position (linear within the communication step) and socket float update.
+
+        Plain floats: called every solver step, where NumPy's per-call overhead would cost
+        more than the arithmetic (10 us -> 3 us).
+        """
         frac = 1.0 if self._h <= 0.0 else min(1.0, max(0.0, (t - self._t0) / self._h))
-        shaft = self._shaft0_mm + frac * (self._shaft1_mm - self._shaft0_mm)
-        d_shaft = (shaft - self._shaft_ref_mm) * MM
-        tilt = self._relative_tilt()
-        off_rot = self._float_update(tilt)
-        mbs.SetObjectParameter(self._handles.socket, "offset",
-                               [d_shaft[0], d_shaft[1], 0.0, off_rot[0], off_rot[1], 0.0])
+        (x0, y0), (x1, y1), (xr, yr) = self._shaft0_mm, self._shaft1_mm, self._shaft_ref_mm
+        dx = (x0 + frac * (x1 - x0) - xr) * MM
+        dy = (y0 + frac * (y1 - y0) - yr) * MM
+        rot = mbs.GetNodeOutput(self._handles.node, exu.OutputVariableType.RotationMatrix)
+        # Tilt relative to the placement, small rotations about x and y: (R0^T R)[2, 1] and
+        # -(R0^T R)[2, 0], with R0's third column a0.
+        a0 = self._axis0
+        tilt_x = a0[0] * rot[1] + a0[1] * rot[4] + a0[2] * rot[7]
+        tilt_y = -(a0[0] * rot[0] + a0[1] * rot[3] + a0[2] * rot[6])
+        off_x, off_y = self._float_update(tilt_x, tilt_y)
+        mbs.SetObjectParameter(self._handles.socket, "offset", [dx, dy, 0.0, off_x, off_y, 0.0])
         return True
 
-    def _relative_tilt(self) -> np.ndarray:
-        """Bolt tilt relative to the placement, as small rotations about x and y (rad)."""
-        rot = np.asarray(self._mbs.GetNodeOutput(self._handles.node,
-                                                 exu.OutputVariableType.RotationMatrix))
-        rot = rot.reshape(3, 3)
-        rel = self._rot0.T @ rot
-        return np.array([rel[2, 1], -rel[2, 0]])
-
-    def _float_update(self, tilt: np.ndarray) -> np.ndarray:
+    def _float_update(self, tilt_x: float, tilt_y: float) -> tuple[float, float]:
         """Spring rest angle giving dead band, stiff spring and slip of the float."""
-        p = self.params
-        play = math.radians(p.socket_angular_play_deg)
-        slip = p.socket_slip_moment_nmm * 1e-3 / self._socket_rot_k  # elastic range (rad)
-        dev = tilt - self._float
-        n = float(np.hypot(*dev))
+        play, slip = self._play_rad, self._slip_rad
+        fx, fy = self._float
+        dev_x, dev_y = tilt_x - fx, tilt_y - fy
+        n = math.hypot(dev_x, dev_y)
         if n > play + slip:  # the float slips and follows the bolt
-            self._float = tilt - dev * ((play + slip) / n)
-            dev = tilt - self._float
+            scale = (play + slip) / n
+            fx, fy = tilt_x - dev_x * scale, tilt_y - dev_y * scale
+            self._float = (fx, fy)
+            dev_x, dev_y = tilt_x - fx, tilt_y - fy
             n = play + slip
         # Rest angle = float orientation + the part of the deviation inside the play.
-        inside = dev if n <= play else dev * (play / n)
-        return self._float + inside
+        inside = 1.0 if n <= play else play / n
+        return fx + dev_x * inside, fy + dev_y * inside
 
     def advance(self, h: float, shaft_xy_mm: tuple[float, float]) -> None:
         """Integrate ``h`` seconds with the shaft moving linearly to ``shaft_xy_mm``."""
@@ -693,7 +715,7 @@ class BoltModel:
         if not h > 0.0:
             raise ValueError(f"advance_to({t_end_s}): end time must exceed {self.time_s}")
         self._shaft0_mm = self._shaft1_mm
-        self._shaft1_mm = np.asarray(shaft_xy_mm, dtype=float)
+        self._shaft1_mm = _xy(shaft_xy_mm)
         self._t0, self._h = self.time_s, h
         n = max(1, round(h / self.params.time_step_s))
         if self._fresh:
@@ -704,52 +726,65 @@ class BoltModel:
         else:
             it = self._solver.it
             it.startTime, it.endTime, it.numberOfSteps = self.time_s, t_end_s, n
+        self._outputs = None
         if not self._solver.SolveSteps(self._mbs, self._settings):
             raise BoltModelError(f"Exudyn solver failed between t = {self.time_s:.6f} s and "
                                  f"{t_end_s:.6f} s: {self._solver.GetErrorString()}")
         self.time_s = t_end_s
 
     # ------------------------------------------------------------------ outputs
+    def outputs(self) -> BoltOutputs:
+        """Posture, contact forces and penetrations now, from one read of the node's state
+        (kept until the state changes: the FMU and the plant ask for several of them)."""
+        if self._outputs is None:
+            self._outputs = self._compute_outputs()
+        return self._outputs
+
+    def _compute_outputs(self) -> BoltOutputs:
+        sd = self._mbs.systemData
+        q = sd.GetODE2Coordinates().tolist()
+        q_t = sd.GetODE2Coordinates_t().tolist()
+        ref = self._ref
+        rot, g_mat = _rot_xyz_and_g(ref[3] + q[3], ref[4] + q[4], ref[5] + q[5])
+        pos = (ref[0] + q[0], ref[1] + q[1], ref[2] + q[2])
+        omega = [g_mat[i][0] * q_t[3] + g_mat[i][1] * q_t[4] + g_mat[i][2] * q_t[5]
+                 for i in range(3)]
+        law = self.contact if self._compiled is None else self._compiled
+        w = law.wrench(pos, rot, q_t[:3], omega)
+        wall_pen, bearing_pen = self._deepest_penetration(q)
+        ax, ay, az = rot[0][2], rot[1][2], rot[2][2]
+        k2 = self.geometry.head_centre_height_mm * MM  # head centre on the axis
+        pose = BoltPose(math.degrees(math.atan2(ax, az)), math.degrees(math.atan2(ay, az)),
+                        (pos[0] + k2 * ax) / MM, (pos[1] + k2 * ay) / MM)
+        return BoltOutputs(pose, sum(w.wall_normal_n), sum(w.bearing_normal_n),
+                           max(0.0, wall_pen) / MM, max(0.0, bearing_pen) / MM)
+
+    def _deepest_penetration(self, q: list[float]) -> tuple[float, float]:
+        """Deepest wall and bearing penetration (m, negative: clear) with the node at q."""
+        if self._compiled is not None:
+            return self._compiled.deepest_penetration(q)
+        ref = self._ref
+        rot, _ = _rot_xyz_and_g(ref[3] + q[3], ref[4] + q[4], ref[5] + q[5])
+        pos = (ref[0] + q[0], ref[1] + q[1], ref[2] + q[2])
+        return (max(self.contact.wall_penetration(pos, rot)),
+                max(self.contact.bearing_penetration(pos, rot)))
+
     def pose(self) -> BoltPose:
         """Current posture (true, noise-free)."""
-        g = self.geometry
-        k2 = g.head_centre_height_mm * MM
-        mbs, body = self._mbs, self._handles.body
-        head = mbs.GetObjectOutputBody(body, exu.OutputVariableType.Position,
-                                       localPosition=[0, 0, k2])
-        rot = np.asarray(mbs.GetObjectOutputBody(body, exu.OutputVariableType.RotationMatrix,
-                                                 localPosition=[0, 0, 0])).reshape(3, 3)
-        a = rot[:, 2]
-        return BoltPose(math.degrees(math.atan2(a[0], a[2])),
-                        math.degrees(math.atan2(a[1], a[2])),
-                        head[0] / MM, head[1] / MM)
-
-    def _body_state(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        """Bolt frame origin, rotation matrix, velocity and angular velocity (SI, world)."""
-        mbs, body = self._mbs, self._handles.body
-        out = exu.OutputVariableType
-        pos = np.asarray(mbs.GetObjectOutputBody(body, out.Position, localPosition=[0, 0, 0]))
-        rot = np.asarray(mbs.GetObjectOutputBody(body, out.RotationMatrix,
-                                                 localPosition=[0, 0, 0])).reshape(3, 3)
-        vel = np.asarray(mbs.GetObjectOutputBody(body, out.Velocity, localPosition=[0, 0, 0]))
-        omega = np.asarray(mbs.GetObjectOutputBody(body, out.AngularVelocity,
-                                                   localPosition=[0, 0, 0]))
-        return pos, rot, vel, omega
+        return self.outputs().pose
 
     def contact_forces_n(self) -> tuple[float, float]:
         """Sum of the normal force magnitudes at the hole edges and at the bearing face (N)."""
-        w = self.contact.wrench(*self._body_state())
-        return sum(w.wall_normal_n), sum(w.bearing_normal_n)
+        out = self.outputs()
+        return out.wall_force_n, out.bearing_force_n
 
     def wall_penetration_mm(self) -> float:
         """Deepest penetration of the shank into a hole edge (mm, 0 if clear)."""
-        pos, rot, _, _ = self._body_state()
-        return max(0.0, *self.contact.wall_penetration(pos, rot)) / MM
+        return self.outputs().wall_penetration_mm
 
     def bearing_penetration_mm(self) -> float:
         """Deepest penetration of the bearing rim into the plate (mm, 0 if clear)."""
-        pos, rot, _, _ = self._body_state()
-        return max(0.0, *self.contact.bearing_penetration(pos, rot)) / MM
+        return self.outputs().bearing_penetration_mm
 
     # ------------------------------------------------------------------ state
     def get_state(self) -> dict[str, Any]:
@@ -757,8 +792,8 @@ class BoltModel:
         sd = self._mbs.systemData
         state = [np.asarray(v).tolist() for v in sd.GetSystemState()]
         return {"placement": list(self._placement), "time_s": self.time_s,
-                "shaft_ref_mm": self._shaft_ref_mm.tolist(),
-                "shaft1_mm": self._shaft1_mm.tolist(), "float": self._float.tolist(),
+                "shaft_ref_mm": list(self._shaft_ref_mm),
+                "shaft1_mm": list(self._shaft1_mm), "float": list(self._float),
                 "system_state": state,
                 "ode2_tt": np.asarray(sd.GetODE2Coordinates_tt()).tolist()}
 
@@ -768,8 +803,9 @@ class BoltModel:
         if self._placement != placement or self._solver is None:
             self.reset(placement, tuple(state["shaft_ref_mm"]))
         self.time_s = float(state["time_s"])
-        self._shaft1_mm = np.asarray(state["shaft1_mm"], dtype=float)
-        self._float = np.asarray(state["float"], dtype=float)
+        self._shaft1_mm = _xy(state["shaft1_mm"])
+        fx, fy = map(float, state["float"])
+        self._float = (fx, fy)
         sd = self._mbs.systemData
         sys_state = [np.asarray(v) for v in state["system_state"]]
         sd.SetSystemState(sys_state, configuration=exu.ConfigurationType.Initial)
@@ -778,6 +814,12 @@ class BoltModel:
                                  configuration=exu.ConfigurationType.Initial)
         self._settings.timeIntegration.generalizedAlpha.computeInitialAccelerations = False
         self._fresh = True  # the next advance starts the solver from this state
+        self._outputs = None
+
+
+def _xy(values: Any) -> tuple[float, float]:
+    x, y = values
+    return float(x), float(y)
 
 
 def _rot_xyz_and_g(a0: float, a1: float, a2: float

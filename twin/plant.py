@@ -97,9 +97,9 @@ class InProcessPlant:
         return self._outputs()
 
     def _outputs(self) -> PlantOutputs:
-        wall, bearing = self.bolt.contact_forces_n()
-        return PlantOutputs(self.bolt.pose(), (self.servo.x_mm, self.servo.y_mm), wall,
-                            bearing, self.bolt.wall_penetration_mm(), self.k * self.h)
+        out = self.bolt.outputs()
+        return PlantOutputs(out.pose, (self.servo.x_mm, self.servo.y_mm), out.wall_force_n,
+                            out.bearing_force_n, out.wall_penetration_mm, self.k * self.h)
 
     def close(self) -> None:
         pass

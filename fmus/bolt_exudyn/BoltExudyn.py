@@ -9,6 +9,7 @@ them, then ``fmi2Reset`` and re-initialise for a new episode.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import fields
 from typing import Any
 from xml.etree.ElementTree import Element, SubElement
@@ -80,16 +81,27 @@ class BoltExudyn(Fmi2Slave):
         for name, text in INPUTS.items():
             setattr(self, name, 0.0)
             self.register_variable(Real(name, causality=Fmi2Causality.input, description=text))
+        # Outputs are computed when first read after a step, not in every doStep: the
+        # master steps the bolt five times per environment step and reads it once.
+        self._stale = False
         for name, text in OUTPUTS.items():
             setattr(self, name, 0.0)
             self.register_variable(Real(name, causality=Fmi2Causality.output,
-                                        description=text))
+                                        description=text, getter=self._getter(name)))
 
     def params(self) -> BoltModelParams:
         geometry = JointGeometry(**{name: float(getattr(self, name)) for name in GEOMETRY})
         geometry.validate()
         return BoltModelParams(geometry=geometry,
                                **{name: float(getattr(self, name)) for name in PHYSICS})
+
+    def _getter(self, name: str) -> Callable[[], float]:
+        def get() -> float:
+            if self._stale:
+                self._update_outputs()
+            return getattr(self, name)
+
+        return get
 
     def exit_initialization_mode(self) -> None:
         self.model = BoltModel(self.params())
@@ -106,17 +118,18 @@ class BoltExudyn(Fmi2Slave):
         except (BoltModelError, ValueError) as err:
             self.log(str(err), Fmi2Status.discard)  # the master reports it with the Discard
             return False
-        self._update_outputs()
+        finally:
+            self._stale = True
         return True
 
     def _update_outputs(self) -> None:
         assert self.model is not None
-        pose = self.model.pose()
-        self.theta_xz_deg, self.theta_yz_deg, self.s_x_mm, self.s_y_mm = map(float, pose)
-        wall, bearing = self.model.contact_forces_n()
-        self.wall_force_n, self.bearing_force_n = wall, bearing
-        self.contact_force_n = wall + bearing
-        self.wall_penetration_mm = self.model.wall_penetration_mm()
+        out = self.model.outputs()
+        self.theta_xz_deg, self.theta_yz_deg, self.s_x_mm, self.s_y_mm = out.pose
+        self.wall_force_n, self.bearing_force_n = out.wall_force_n, out.bearing_force_n
+        self.contact_force_n = out.wall_force_n + out.bearing_force_n
+        self.wall_penetration_mm = out.wall_penetration_mm
+        self._stale = False
 
     def to_xml(self, model_options: dict[str, str] | None = None) -> Element:
         """pythonfmu omits ModelStructure/InitialUnknowns; FMI 2.0 requires the outputs
@@ -143,3 +156,4 @@ class BoltExudyn(Fmi2Slave):
             if self.model is None:
                 self.model = BoltModel(self.params())
             self.model.set_state(model_state)
+        self._stale = False  # the restored output values are those of the restored state
