@@ -33,8 +33,8 @@ Physics (SI units inside Exudyn, mm/deg/N at this module's interface):
   counter-force and counter-moment), so the placed pose is an exact equilibrium.
 
 Time integration: Exudyn's implicit solver as damped Newmark (the bolt's millisecond
-modes are of no interest, the servo moves over tens of ms) with modified Newton (the
-contact force's Jacobian supplied by the compiled law), initialised once per episode and
+modes are of no interest, the servo moves over tens of ms) with full Newton (the contact
+force's exact Jacobian supplied by the compiled law), initialised once per episode and
 advanced incrementally by moving the solver's end time.
 """
 
@@ -468,9 +468,9 @@ class BoltModel:
         ga.useNewmark = True
         ga.newmarkGamma = p.newmark_gamma
         ga.newmarkBeta = 0.25 * (p.newmark_gamma + 0.5) ** 2
-        # Modified Newton (Jacobian kept while Newton contracts by 0.9 per iteration): on
-        # random actions 30 % more steps/s than full Newton, on the rule policy the same.
-        ti.newton.useModifiedNewton = True
+        # Full Newton: the contact Jacobian is exact and costs one compiled call, so a kept
+        # (modified-Newton) Jacobian only adds iterations (5.7 -> 3.4 per step, rule).
+        ti.newton.useModifiedNewton = self.params.contact_law == "python"
         ti.newton.modifiedNewtonContractivity = 0.9
         # Residuals are forces in N: 1e-4 N is far below every force of interest, while
         # 1e-10 N cannot be reached with stiff contacts and stalls Newton.
