@@ -394,6 +394,13 @@ class CompiledContact:
                       tuple(bearing))
 
 
+#: Sub-step refinements of a communication step that failed or ended implausibly.
+RETRY_REFINEMENTS = (1, 8, 64)
+#: A penetration this deep is a spurious root of Newton's iteration (the bolt flipped through
+#: the wall), not a contact state: 0.1 mm of wall overlap carries 2 kN, several times what
+#: the socket can push (shaft travel x socket stiffness, 600 N in the default station).
+IMPLAUSIBLE_PENETRATION_M = 1e-4
+
 #: Parameters the BoltExudyn FMU exposes besides the geometry (the rest are numerics).
 FMU_PHYSICS_PARAMS = ("friction_wall", "friction_bearing", "socket_stiffness_n_per_mm",
                       "socket_axial_stiffness_n_per_mm", "socket_rot_stiffness_nmm_per_deg",
@@ -476,6 +483,11 @@ class BoltModel:
         # 1e-10 N cannot be reached with stiff contacts and stalls Newton.
         ti.newton.relativeTolerance = 1e-5
         ti.newton.absoluteTolerance = 1e-4
+        # In a hard jam a long Newton wander can end on a spurious root (the bolt flipped
+        # through the wall). Judge convergence against the step's true initial residual and
+        # give up after 12 iterations: the step is then halved, which converges.
+        ti.newton.adaptInitialResidual = False
+        ti.newton.maxIterations = 12
         ti.discontinuous.maxIterations = 3
         ti.discontinuous.iterationTolerance = 1e-4
         ti.adaptiveStep = True  # halve the step where a contact closes hard
@@ -707,7 +719,10 @@ class BoltModel:
         """Integrate up to ``t_end_s`` with the shaft moving linearly to ``shaft_xy_mm``.
 
         The solver is initialised once per episode; later calls only move its end time,
-        so the Newton Jacobian and all solver data are reused across calls.
+        so all solver data are reused across calls. A step that fails, or whose Newton
+        iteration ends in an implausible state (see ``IMPLAUSIBLE_PENETRATION_M``), is
+        integrated again from its start with 8, then 64 times as many sub-steps;
+        ``BoltModelError`` only if that fails too.
         """
         if self._solver is None:
             raise RuntimeError("BoltModel.advance called before reset")
@@ -718,19 +733,57 @@ class BoltModel:
         self._shaft1_mm = _xy(shaft_xy_mm)
         self._t0, self._h = self.time_s, h
         n = max(1, round(h / self.params.time_step_s))
+        self._outputs = None
+        start = self._step_start()
+        error = ""
+        for refine in RETRY_REFINEMENTS:
+            if refine > 1:
+                self._restart_from(start)
+            error = self._solve(t_end_s, n * refine)
+            if not error:
+                self.time_s = t_end_s
+                return
+        raise BoltModelError(f"Exudyn solver failed between t = {self.time_s:.6f} s and "
+                             f"{t_end_s:.6f} s (also with {n * RETRY_REFINEMENTS[-1]} "
+                             f"sub-steps): {error}")
+
+    def _solve(self, t_end_s: float, n: int) -> str:
+        """``n`` equal steps to ``t_end_s`` (halved where Newton fails); "" or the error."""
+        solver = self._solver
         if self._fresh:
             ti = self._settings.timeIntegration
             ti.startTime, ti.endTime, ti.numberOfSteps = self.time_s, t_end_s, n
-            self._solver.InitializeSolverInitialConditions(self._mbs, self._settings)
+            solver.InitializeSolverInitialConditions(self._mbs, self._settings)
             self._fresh = False
-        else:
-            it = self._solver.it
-            it.startTime, it.endTime, it.numberOfSteps = self.time_s, t_end_s, n
-        self._outputs = None
-        if not self._solver.SolveSteps(self._mbs, self._settings):
-            raise BoltModelError(f"Exudyn solver failed between t = {self.time_s:.6f} s and "
-                                 f"{t_end_s:.6f} s: {self._solver.GetErrorString()}")
-        self.time_s = t_end_s
+        it = solver.it
+        it.startTime, it.endTime, it.numberOfSteps = self.time_s, t_end_s, n
+        # Every call starts at the nominal step (not at one the adaptive control reduced in
+        # an earlier call), so a restored state continues exactly like the original.
+        it.maxStepSize = it.currentStepSize = (t_end_s - self.time_s) / n
+        if not solver.SolveSteps(self._mbs, self._settings):
+            return str(solver.GetErrorString())
+        deepest = max(self._deepest_penetration(self._mbs.systemData.GetODE2Coordinates()))
+        if not deepest < IMPLAUSIBLE_PENETRATION_M:  # NaN included
+            return f"Newton ended in an implausible state ({deepest / MM:.3g} mm penetration)"
+        return ""
+
+    def _step_start(self) -> tuple[tuple[float, float], Any]:
+        """What :meth:`_restart_from` needs to integrate the current step again."""
+        if self._fresh:  # the solver starts from the Initial configuration, still intact
+            return self._float, None
+        sd = self._mbs.systemData
+        return self._float, (sd.GetSystemState(), sd.GetODE2Coordinates_tt())
+
+    def _restart_from(self, start: tuple[tuple[float, float], Any]) -> None:
+        self._float, saved = start
+        if saved is not None:
+            system, ode2_tt = saved
+            sd, config = self._mbs.systemData, exu.ConfigurationType
+            sd.SetSystemState(system, configuration=config.Initial)
+            sd.SetSystemState(system, configuration=config.Current)
+            sd.SetODE2Coordinates_tt(ode2_tt, configuration=config.Initial)
+            self._settings.timeIntegration.generalizedAlpha.computeInitialAccelerations = False
+        self._fresh = True
 
     # ------------------------------------------------------------------ outputs
     def outputs(self) -> BoltOutputs:

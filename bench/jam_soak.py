@@ -1,0 +1,85 @@
+"""Jam soak: random full-scale shaft pushes through the FMU co-simulation, counting how
+episodes end.
+
+    .venv/bin/python bench/jam_soak.py [--episodes 2000] [--out bench/results/jam_soak.json]
+
+Uniform random ``shaft`` actions over the whole action range (up to the full
+``max_shaft_move_mm`` per axis and step) on the default scenario push the bolt into the hole
+wall again and again. A hard jam must end the episode as ``jam`` (wall force above
+``jam_force_n``), not as a solver give-up (``plant_error``: the bolt FMU's fmi2Discard).
+Writes ``episodes``, ``solver_failures``, ``jams`` and ``env_steps_per_s`` (plus every
+other outcome, the largest wall force and penetration seen, and the failure messages).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import time
+from collections import Counter
+from pathlib import Path
+
+import numpy as np
+
+import twin  # noqa: F401
+from twin.env import BoltPostureEnv
+
+OUT = Path(__file__).resolve().parent / "results" / "jam_soak.json"
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--episodes", type=int, default=2000)
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--plant", choices=("fmu", "inprocess"), default="fmu")
+    parser.add_argument("--out", type=Path, default=OUT)
+    args = parser.parse_args()
+    env = BoltPostureEnv(action_type="shaft", plant=args.plant)
+    rng = np.random.default_rng(args.seed)
+    outcomes: Counter[str] = Counter()
+    errors: list[dict[str, object]] = []
+    steps, step_s, max_wall, max_pen = 0, 0.0, 0.0, 0.0
+    t_start = time.perf_counter()
+    for episode in range(args.episodes):
+        env.reset(seed=args.seed + episode)
+        for _ in range(env.max_steps):
+            action = rng.uniform(-1.0, 1.0, 2).astype(np.float32)
+            t0 = time.perf_counter()
+            _, _, terminated, truncated, info = env.step(action)
+            step_s += time.perf_counter() - t0
+            steps += 1
+            max_wall = max(max_wall, info["wall_force_n"])
+            max_pen = max(max_pen, info["wall_penetration_mm"])
+            if terminated or truncated:
+                break
+        outcome = "success" if info["success"] else info["failure"] or "time_limit"
+        outcomes[outcome] += 1
+        if outcome == "plant_error":
+            errors.append({"episode": episode, "step": steps, "error": info.get("error")})
+        if (episode + 1) % 200 == 0:
+            print(f"{episode + 1:5d} episodes: {dict(outcomes)}", flush=True)
+    env.close()
+    result = {
+        "episodes": args.episodes, "solver_failures": outcomes["plant_error"],
+        "jams": outcomes["jam"], "env_steps_per_s": steps / step_s, "env_steps": steps,
+        "outcomes": dict(outcomes), "max_wall_force_n": max_wall,
+        "max_wall_penetration_mm": max_pen,
+        "wall_time_s": time.perf_counter() - t_start, "plant": args.plant,
+        "failures": errors[:20],
+        "machine": {"cpu_count": os.cpu_count(), "python": platform.python_version(),
+                    "platform": platform.platform()},
+        "command": f"python bench/jam_soak.py --episodes {args.episodes} --seed {args.seed}"
+                   + ("" if args.plant == "fmu" else f" --plant {args.plant}"),
+    }
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    args.out.write_text(json.dumps(result, indent=2) + "\n")
+    print(f"{'episodes':>8} {'solver failures':>16} {'jams':>6} {'steps/s':>8}  outcomes")
+    print(f"{args.episodes:8d} {result['solver_failures']:16d} {result['jams']:6d} "
+          f"{result['env_steps_per_s']:8.1f}  {dict(outcomes)}")
+    print(f"wrote {args.out}")
+
+
+if __name__ == "__main__":
+    main()
