@@ -1,4 +1,5 @@
-"""Physics of the Exudyn bolt model, with the numbers the design asks for."""
+"""Physics of the Exudyn bolt model: the figures the README quotes, each asserted with the
+margin stated at the assertion."""
 
 from __future__ import annotations
 
@@ -48,53 +49,60 @@ STANDARD_MOVE = (-1.2, 0.0)  # head towards -x: the correcting direction for the
 def test_tilted_bolt_rotates_about_the_bottom_edge() -> None:
     _, poses, _ = run_move(TILTED, STANDARD_MOVE)
     start, end = poses[0], poses[-1]
-    assert end.theta_xz_deg <= 0.5 * start.theta_xz_deg  # tilt falls by >= 50 %
-    assert abs(end.theta_yz_deg) < 0.01
+    # README: 3 deg -> 0.19 deg, 94 % of the tilt gone (margin: +-0.02 deg).
+    assert end.theta_xz_deg == pytest.approx(0.19, abs=0.02)
+    assert abs(end.theta_yz_deg) < 1e-9  # a move in xz stays in xz
     # Mostly rotation: the head moves as a lever of length L about the hole's bottom edge.
+    # README: within 3 % (2.7 % measured).
     lever = GEO.plate_thickness_mm + GEO.head_centre_height_mm
     predicted = lever * (math.tan(math.radians(start.theta_xz_deg))
                          - math.tan(math.radians(end.theta_xz_deg)))
-    assert start.s_x_mm - end.s_x_mm == pytest.approx(predicted, rel=0.05)
+    assert start.s_x_mm - end.s_x_mm == pytest.approx(predicted, rel=0.03)
 
 
 def test_upright_bolt_translates_without_tilting() -> None:
     pose = BoltPose(0.0, 0.0, 0.4, 0.0)
     _, poses, _ = run_move(pose, (-0.6, 0.0))
     moved = poses[0].s_x_mm - poses[-1].s_x_mm
-    assert moved >= 0.5 * 0.6
-    assert max(abs(p.theta_xz_deg) for p in poses) < 0.1
-    assert max(abs(p.theta_yz_deg) for p in poses) < 0.1
+    # README: follows the 0.6 mm move fully (to 1 um) with tilt < 0.01 deg (0.009 measured).
+    assert moved == pytest.approx(0.6, abs=1e-3)
+    assert max(abs(p.theta_xz_deg) for p in poses) < 0.01
+    assert max(abs(p.theta_yz_deg) for p in poses) < 0.01
 
 
 def test_no_command_no_drift() -> None:
     pose = BoltPose(1.5, -1.0, 0.1, -0.2)
     _, poses, _ = run_move(pose, (0.0, 0.0), steps=100)  # 1 s simulated
     start, end = poses[0], poses[-1]
-    assert abs(end.s_x_mm - start.s_x_mm) < 1e-3 and abs(end.s_y_mm - start.s_y_mm) < 1e-3
-    assert abs(end.theta_xz_deg - start.theta_xz_deg) < 0.01
-    assert abs(end.theta_yz_deg - start.theta_yz_deg) < 0.01
+    # README: drifts < 1e-12 mm (the placed pose is an exact equilibrium; 0 measured).
+    assert abs(end.s_x_mm - start.s_x_mm) < 1e-12 and abs(end.s_y_mm - start.s_y_mm) < 1e-12
+    assert abs(end.theta_xz_deg - start.theta_xz_deg) < 1e-10
+    assert abs(end.theta_yz_deg - start.theta_yz_deg) < 1e-10
 
 
-@pytest.mark.parametrize(("pose", "move"), [
-    (TILTED, STANDARD_MOVE),
-    (BoltPose(0.0, 0.0, 0.4, 0.0), (1.0, 0.3)),  # pushed 0.35 mm past the wall: wedges
-    (BoltPose(-2.0, 1.0, -0.5, 0.2), (2.0, -1.5)),
+@pytest.mark.parametrize(("pose", "move", "wall_um", "bearing_um"), [
+    (TILTED, STANDARD_MOVE, 1.0, 1.0),  # 0.3 um measured
+    (BoltPose(0.0, 0.0, 0.4, 0.0), (1.0, 0.3), 5.5, 5.0),  # 0.35 mm past the wall: 4.9 um
+    (BoltPose(-2.0, 1.0, -0.5, 0.2), (2.0, -1.5), 13.0, 2.0),  # 2.5 mm diagonal: 11.7 um
 ])
-def test_shank_never_penetrates_the_wall_by_more_than_20_um(pose: BoltPose,
-                                                             move: tuple[float, float]) -> None:
+def test_penetrations_stay_at_the_microns_the_readme_quotes(
+        pose: BoltPose, move: tuple[float, float], wall_um: float, bearing_um: float) -> None:
+    """Deepest shank and bearing-rim penetration over the move (README: 0.3, 4.9 and
+    11.7 um at the wall; asserted with about 10 % margin)."""
     model, _, pen = run_move(pose, move)
-    assert pen < 0.020
-    assert model.bearing_penetration_mm() < 0.020
+    assert pen < 1e-3 * wall_um
+    assert model.bearing_penetration_mm() < 1e-3 * bearing_um
 
 
-def test_halving_the_time_step_changes_the_standard_move_by_under_2_percent() -> None:
+def test_halving_the_time_step_changes_the_standard_move_by_under_0_01_percent() -> None:
     end = {}
     for dt in (1e-2, 5e-3):
         _, poses, _ = run_move(TILTED, STANDARD_MOVE, time_step_s=dt)
         end[dt] = np.array(poses[-1])
     change = np.abs(np.array(TILTED) - end[1e-2])  # what the move did, per component
     diff = np.abs(end[1e-2] - end[5e-3])
-    assert diff[0] < 0.02 * change[0] and diff[2] < 0.02 * change[2]
+    # README: < 0.01 % of the move (0.0007 % measured).
+    assert diff[0] < 1e-4 * change[0] and diff[2] < 1e-4 * change[2]
 
 
 def test_restored_state_continues_the_same_trajectory() -> None:

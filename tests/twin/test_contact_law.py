@@ -149,3 +149,15 @@ def test_other_joints_and_parameters_compile_alike() -> None:
         want = np.array(contact.generalized(ref, q, q_t))
         got = np.array(compiled.generalized(list(q), list(q_t)))
         np.testing.assert_allclose(got, want, rtol=0, atol=1e-12 * max(1.0, *np.abs(want)))
+
+
+def test_the_model_moves_alike_with_either_law() -> None:
+    """The standard move (tests/twin/test_bolt_model.py) with the compiled law and with the
+    Python reference (finite-difference Jacobian, modified Newton): the Newton iterates
+    differ, the trajectories agree to the Newton tolerance."""
+    from test_bolt_model import STANDARD_MOVE, TILTED, run_move
+
+    runs = [np.array(run_move(TILTED, STANDARD_MOVE, contact_law=law)[1])
+            for law in ("compiled", "python")]
+    np.testing.assert_allclose(runs[0][:, :2], runs[1][:, :2], rtol=0, atol=1e-5)  # deg
+    np.testing.assert_allclose(runs[0][:, 2:], runs[1][:, 2:], rtol=0, atol=1e-6)  # mm
