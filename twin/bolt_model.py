@@ -317,7 +317,8 @@ def _contact_library() -> ctypes.CDLL:
     for name, args, res in (("bt_wrench", [p] * 8, i),
                             ("bt_generalized_force", [p, *[d] * 12, p], i),
                             ("bt_generalized_jacobian", [p, p, p, d, d, p], i),
-                            ("bt_deepest_penetration", [p, p, p], None)):
+                            ("bt_deepest_penetration", [p, p, p], None),
+                            ("bt_contact_outputs", [p, p, p, p], None)):
         fn = getattr(lib, name)
         fn.argtypes, fn.restype = args, res
     _LIBRARY.append(lib)
@@ -357,6 +358,8 @@ class CompiledContact:
         self._wrench = lib.bt_wrench
         self._penetration = lib.bt_deepest_penetration
         self._pen = (ctypes.c_double * 2)()
+        self._outputs = lib.bt_contact_outputs
+        self._out4 = (ctypes.c_double * 4)()
 
     def set_reference(self, ref: Vec3) -> None:
         """Reference coordinates of the node the generalized force acts on."""
@@ -374,12 +377,33 @@ class CompiledContact:
         self._jacobian(self._addr, self._q, self._q_t, f_q, f_qt, self._jac)
         return self._jac_np
 
+    # Exudyn's user-function signatures, one Python frame per call (they run every Newton
+    # iteration).
+    def force_user_function(self, mbs: Any, t: float, item: int, q: Vec3, q_t: Vec3
+                            ) -> list[float]:
+        self._force(self._addr, *q, *q_t, self._out_addr)
+        return self._out[:]
+
+    def jacobian_user_function(self, mbs: Any, t: float, item: int, q: Vec3, q_t: Vec3,
+                               f_ode2: float, f_ode2_t: float) -> np.ndarray:
+        self._q[:], self._q_t[:] = q, q_t
+        self._jacobian(self._addr, self._q, self._q_t, f_ode2, f_ode2_t, self._jac)
+        return self._jac_np
+
     def deepest_penetration(self, q: Vec3) -> tuple[float, float]:
         """Deepest penetration (m, negative: clear) at the hole edges and the bearing rim
         with the node at ``q``."""
         self._q[:] = q
         self._penetration(self._addr, self._q, self._pen)
         return self._pen[0], self._pen[1]
+
+    def outputs(self, q: Vec3, q_t: Vec3) -> tuple[float, float, float, float]:
+        """Sums of the wall and of the bearing normal forces (N), deepest wall and bearing
+        penetration (m, negative: clear) with the node at ``(q, q_t)``."""
+        self._q[:], self._q_t[:] = q, q_t
+        self._outputs(self._addr, self._q, self._q_t, self._out4)
+        out = self._out4
+        return out[0], out[1], out[2], out[3]
 
     def wrench(self, pos: Vec3, rot: Mat3, vel: Vec3, omega: Vec3) -> Wrench:
         """:meth:`ContactModel.wrench`, compiled."""
@@ -624,16 +648,8 @@ class BoltModel:
         """
         ref = [float(v) for v in mbs.GetNodeParameter(node, "referenceCoordinates")]
         if self._compiled is not None:
-            compiled = self._compiled
-            compiled.set_reference(ref)
-            generalized, jacobian = compiled.generalized, compiled.jacobian
-
-            def force(mbs: Any, t: float, item: int, q: Any, q_t: Any) -> list[float]:
-                return generalized(q, q_t)
-
-            def jac(mbs: Any, t: float, item: int, q: Any, q_t: Any, f_ode2: float,
-                    f_ode2_t: float) -> np.ndarray:
-                return jacobian(q, q_t, f_ode2, f_ode2_t)
+            self._compiled.set_reference(ref)
+            force, jac = self._compiled.force_user_function, self._compiled.jacobian_user_function
         else:
             force, jac = self._reference_contact_functions(ref)
         return mbs.AddObject(eii.ObjectGenericODE2(
@@ -756,10 +772,13 @@ class BoltModel:
             solver.InitializeSolverInitialConditions(self._mbs, self._settings)
             self._fresh = False
         it = solver.it
-        it.startTime, it.endTime, it.numberOfSteps = self.time_s, t_end_s, n
+        it.startTime, it.endTime = self.time_s, t_end_s
         # Every call starts at the nominal step (not at one the adaptive control reduced in
-        # an earlier call), so a restored state continues exactly like the original.
-        it.maxStepSize = it.currentStepSize = (t_end_s - self.time_s) / n
+        # an earlier call), so a restored state continues exactly like the original. (The
+        # step size, not numberOfSteps, is what SolveSteps reads; each set costs ~0.7 us.)
+        step = (t_end_s - self.time_s) / n
+        if it.currentStepSize != step or it.maxStepSize != step:
+            it.maxStepSize = it.currentStepSize = step
         if not solver.SolveSteps(self._mbs, self._settings):
             return str(solver.GetErrorString())
         deepest = max(self._deepest_penetration(self._mbs.systemData.GetODE2Coordinates()))
@@ -798,19 +817,25 @@ class BoltModel:
         q = sd.GetODE2Coordinates().tolist()
         q_t = sd.GetODE2Coordinates_t().tolist()
         ref = self._ref
-        rot, g_mat = _rot_xyz_and_g(ref[3] + q[3], ref[4] + q[4], ref[5] + q[5])
-        pos = (ref[0] + q[0], ref[1] + q[1], ref[2] + q[2])
-        omega = [g_mat[i][0] * q_t[3] + g_mat[i][1] * q_t[4] + g_mat[i][2] * q_t[5]
-                 for i in range(3)]
-        law = self.contact if self._compiled is None else self._compiled
-        w = law.wrench(pos, rot, q_t[:3], omega)
-        wall_pen, bearing_pen = self._deepest_penetration(q)
-        ax, ay, az = rot[0][2], rot[1][2], rot[2][2]
+        if self._compiled is not None:  # one compiled call instead of ~15 us of Python
+            wall_n, bearing_n, wall_pen, bearing_pen = self._compiled.outputs(q, q_t)
+        else:
+            rot, g_mat = _rot_xyz_and_g(ref[3] + q[3], ref[4] + q[4], ref[5] + q[5])
+            omega = [g_mat[i][0] * q_t[3] + g_mat[i][1] * q_t[4] + g_mat[i][2] * q_t[5]
+                     for i in range(3)]
+            pos = (ref[0] + q[0], ref[1] + q[1], ref[2] + q[2])
+            w = self.contact.wrench(pos, rot, q_t[:3], omega)
+            wall_n, bearing_n = sum(w.wall_normal_n), sum(w.bearing_normal_n)
+            wall_pen, bearing_pen = self._deepest_penetration(q)
+        # Bolt axis: third column of Rx(a0) Ry(a1) Rz(a2) (see _rot_xyz_and_g).
+        a0, a1 = ref[3] + q[3], ref[4] + q[4]
+        c1 = math.cos(a1)
+        ax, ay, az = math.sin(a1), -math.sin(a0) * c1, math.cos(a0) * c1
         k2 = self.geometry.head_centre_height_mm * MM  # head centre on the axis
         pose = BoltPose(math.degrees(math.atan2(ax, az)), math.degrees(math.atan2(ay, az)),
-                        (pos[0] + k2 * ax) / MM, (pos[1] + k2 * ay) / MM)
-        return BoltOutputs(pose, sum(w.wall_normal_n), sum(w.bearing_normal_n),
-                           max(0.0, wall_pen) / MM, max(0.0, bearing_pen) / MM)
+                        (ref[0] + q[0] + k2 * ax) / MM, (ref[1] + q[1] + k2 * ay) / MM)
+        return BoltOutputs(pose, wall_n, bearing_n, max(0.0, wall_pen) / MM,
+                           max(0.0, bearing_pen) / MM)
 
     def _deepest_penetration(self, q: list[float]) -> tuple[float, float]:
         """Deepest wall and bearing penetration (m, negative: clear) with the node at q."""

@@ -161,3 +161,17 @@ def test_the_model_moves_alike_with_either_law() -> None:
             for law in ("compiled", "python")]
     np.testing.assert_allclose(runs[0][:, :2], runs[1][:, :2], rtol=0, atol=1e-5)  # deg
     np.testing.assert_allclose(runs[0][:, 2:], runs[1][:, 2:], rtol=0, atol=1e-6)  # mm
+
+
+def test_compiled_outputs_equal_the_reference(contact: ContactModel,
+                                              compiled: CompiledContact) -> None:
+    for ref, q, q_t in random_contact_states(contact, 100, seed=5):
+        compiled.set_reference(ref)
+        pos, rot, vel, omega = body_state(ref, q, q_t)
+        w = contact.wrench(pos, rot, vel, omega)
+        want = (sum(w.wall_normal_n), sum(w.bearing_normal_n),
+                max(contact.wall_penetration(pos, rot)),
+                max(contact.bearing_penetration(pos, rot)))
+        got = compiled.outputs(list(q), list(q_t))
+        np.testing.assert_allclose(got[:2], want[:2], rtol=1e-12, atol=1e-12)
+        np.testing.assert_allclose(got[2:], want[2:], rtol=0, atol=1e-18)

@@ -252,6 +252,23 @@ __attribute__((visibility("default"))) int bt_generalized_force(
     return generalized(*c, q, q_t, out);
 }
 
+__attribute__((visibility("default"))) void bt_contact_outputs(const bt_contact* c,
+                                                               const double q[6],
+                                                               const double q_t[6],
+                                                               double out[4]) {
+    double rot[3][3], g[3][3], omega[3];
+    rot_xyz_and_g(c->ref[3] + q[3], c->ref[4] + q[4], c->ref[5] + q[5], rot, g);
+    for (int i = 0; i < 3; ++i)
+        omega[i] = g[i][0] * q_t[3] + g[i][1] * q_t[4] + g[i][2] * q_t[5];
+    const double pos[3] = {c->ref[0] + q[0], c->ref[1] + q[1], c->ref[2] + q[2]};
+    double f[3], t[3], wall_n[BT_MAX_EDGES], bearing_n[BT_MAX_RIM];
+    wrench(*c, pos, rot, q_t, omega, f, t, wall_n, bearing_n);
+    out[0] = out[1] = 0.0;
+    for (int e = 0; e < c->n_edges; ++e) out[0] += wall_n[e];
+    for (int i = 0; i < c->n_rim; ++i) out[1] += bearing_n[i];
+    bt_deepest_penetration(c, q, out + 2);
+}
+
 __attribute__((visibility("default"))) void bt_deepest_penetration(const bt_contact* c,
                                                                    const double q[6],
                                                                    double out[2]) {

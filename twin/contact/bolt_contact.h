@@ -52,6 +52,11 @@ int bt_generalized_force(const bt_contact *c, double q0, double q1, double q2, d
  * (out[1]) with the node at q: the model's plausibility check after a step. */
 void bt_deepest_penetration(const bt_contact *c, const double q[6], double out[2]);
 
+/* What the model reports, with the node at (q, q_t): out = (sum of the wall normal forces,
+ * sum of the bearing normal forces, deepest wall and bearing penetration). */
+void bt_contact_outputs(const bt_contact *c, const double q[6], const double q_t[6],
+                        double out[4]);
+
 /* Exudyn's jacobianUserFunction: jac = -(f_q dF/dq + f_qt dF/dq_t), row-major 6x6,
  * exact (forward-mode differentiation of the same law). Returns the touching contacts. */
 int bt_generalized_jacobian(const bt_contact *c, const double q[6], const double q_t[6],
