@@ -1,13 +1,22 @@
-"""Environment speed: full FMU co-simulation vs the same models in-process.
+"""Environment speed: full FMU co-simulation vs the same models in-process, and the
+training throughput on top of it.
 
-    .venv/bin/python bench/twin_speed.py [--episodes 20] [--out bench/results/twin_speed.json]
+    .venv/bin/python bench/twin_speed.py [--episodes 20] [--train-steps 20000]
+                                         [--out bench/results/twin_speed.json]
 
 Both plants run the same episodes (same seeds, same policy) interleaved in one process,
 so the ratio is measured side by side. Two workloads: the prior-knowledge ``rule``
 policy (what a station does: mostly smooth moves, some wall contact) and uniform
-``random`` actions (hard pushes, frequent jams). The per-layer split times the servo's
-step, the bolt FMU's step and, inside it, the Exudyn model (the rest of the bolt step is
-the pythonfmu/FMPy wrapper); "env + master" is what remains of ``env.step``.
+``random`` actions (hard pushes, frequent jams). The per-layer split times the servo
+(FMU calls, or the Python reference model in-process), the Exudyn model (its steps and
+its output computation) and the rest of the bolt FMU's calls (the pythonfmu/FMPy
+wrapper); "env + master" is what remains of ``env.step``.
+
+Training: ``bolttwin train`` (``agent.train.train``) with MAPPO on the default scenario,
+2 env processes, no evaluation, for ``--train-steps`` env steps in a temporary run folder:
+``train_env_steps_per_s`` is env steps over the training loop's wall time (prior training
+and worker start-up excluded, as ``bolttwin train`` prints it), ``train_agent_share`` the
+agent's part (PPO forward passes and updates). ``--train-steps 0`` skips it.
 """
 
 from __future__ import annotations
@@ -16,6 +25,7 @@ import argparse
 import json
 import os
 import platform
+import tempfile
 import time
 from collections import defaultdict
 from collections.abc import Callable
@@ -28,6 +38,7 @@ import twin  # noqa: F401
 from twin import bolt_model, servo
 from twin.env import BoltPostureEnv
 from twin.policies import rule_action
+from twin.scenario import default_scenario_path
 
 OUT = Path(__file__).resolve().parent / "results" / "twin_speed.json"
 
@@ -50,11 +61,13 @@ class Timers:
 
 
 def instrument(env: BoltPostureEnv, timers: Timers) -> None:
-    """Time each FMU's doStep (FMU plant; call after the first reset has bound them)."""
+    """Time each FMU's per-step calls: doStep, get and set (FMU plant; call after the first
+    reset has bound them). The bolt FMU computes its outputs when they are read."""
     plant = env.plant
     if hasattr(plant, "sim"):
         for name, fmu in plant.sim.components.items():
-            fmu.do_step = timers.wrap(f"{name}_step", fmu.do_step)
+            for call in ("do_step", "read", "write"):
+                setattr(fmu, call, timers.wrap(f"{name}_fmu", getattr(fmu, call)))
 
 
 def policy_for(workload: str, env: BoltPostureEnv, rng: np.random.Generator
@@ -65,12 +78,16 @@ def policy_for(workload: str, env: BoltPostureEnv, rng: np.random.Generator
                         "magnitude": rng.uniform(-1, 1, 1).astype(np.float32)}
 
 
-def run_episode(env: BoltPostureEnv, workload: str, seed: int, stats: dict[str, float]) -> None:
+def run_episode(env: BoltPostureEnv, workload: str, seed: int, stats: dict[str, float],
+                timers: Timers) -> None:
     rng = np.random.default_rng(seed)
     policy = policy_for(workload, env, rng)
+    outside_steps = dict(timers.total)  # the layers count time inside env.step only
     t0 = time.perf_counter()
     obs, _ = env.reset(seed=seed)
     stats["reset_s"] += time.perf_counter() - t0
+    timers.total.clear()
+    timers.total.update(outside_steps)
     stats["resets"] += 1
     for _ in range(env.scenario.episode.max_steps):
         action = policy(obs)
@@ -87,6 +104,7 @@ def class_timers(timers: Timers) -> Callable[[], None]:
     """Time the models' own step methods everywhere in this process (the FMU's copy of the
     bolt model included: pythonfmu runs it in this interpreter). Returns the undo."""
     targets = [(bolt_model.BoltModel, "advance_to", "exudyn_model"),
+               (bolt_model.BoltModel, "_compute_outputs", "exudyn_model"),
                (servo.ServoXY, "step", "servo_model")]
     originals = [getattr(cls, attr) for cls, attr, _ in targets]
     for (cls, attr, name), fn in zip(targets, originals, strict=True):
@@ -110,7 +128,7 @@ def measure(workload: str, episodes: int) -> dict[str, Any]:
         for kind, env in envs.items():
             undo = class_timers(timers[kind])
             try:
-                run_episode(env, workload, 1000 + episode, stats[kind])
+                run_episode(env, workload, 1000 + episode, stats[kind], timers[kind])
             finally:
                 undo()
     out: dict[str, Any] = {}
@@ -118,8 +136,8 @@ def measure(workload: str, episodes: int) -> dict[str, Any]:
         t, n = timers[kind].total, st["steps"]
         per = {k: 1e6 * v / n for k, v in t.items()}
         if kind == "fmu":
-            layers = {"servo_fmu": per["servo_step"], "exudyn_model": per["exudyn_model"],
-                      "bolt_fmu_wrapper": per["bolt_step"] - per["exudyn_model"]}
+            layers = {"servo_fmu": per["servo_fmu"], "exudyn_model": per["exudyn_model"],
+                      "bolt_fmu_wrapper": per["bolt_fmu"] - per["exudyn_model"]}
         else:
             layers = {"servo_model": per["servo_model"], "exudyn_model": per["exudyn_model"]}
         layers["env_and_master"] = 1e6 * st["step_s"] / n - sum(layers.values())
@@ -132,12 +150,31 @@ def measure(workload: str, episodes: int) -> dict[str, Any]:
     return out
 
 
+def measure_training(steps: int, num_envs: int = 2) -> dict[str, Any]:
+    """``bolttwin train --algo mappo --envs 2 --eval-episodes 0`` on the default scenario."""
+    from agent.train import train  # torch: imported only when training is measured
+
+    with tempfile.TemporaryDirectory(prefix="twin-speed-train-") as tmp:
+        result = train(default_scenario_path(), "mappo", steps, num_envs=num_envs,
+                       eval_episodes=0, progress=False, run_dir=Path(tmp) / "run")
+    return {"env_steps_per_s": result.global_step / result.wall_s,
+            "agent_share": result.agent_share, "env_share": result.env_s / result.wall_s,
+            "env_steps": result.global_step, "wall_s": result.wall_s, "num_envs": num_envs,
+            "algo": "mappo",
+            "command": f"bolttwin train --scenario scenarios/default.yaml --algo mappo "
+                       f"--envs {num_envs} --steps {steps} --eval-episodes 0 --no-progress"}
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--episodes", type=int, default=20)
+    parser.add_argument("--train-steps", type=int, default=20_000,
+                        help="env steps of the training measurement (0: skip it)")
     parser.add_argument("--out", type=Path, default=OUT)
     args = parser.parse_args()
+    load_before = os.getloadavg()[0]
     results = {w: measure(w, args.episodes) for w in ("rule", "random")}
+    training = measure_training(args.train_steps) if args.train_steps > 0 else None
     rule = results["rule"]
     summary = {
         "env_steps_per_s_fmu": rule["fmu"]["env_steps_per_s"],
@@ -147,11 +184,17 @@ def main() -> None:
         "reset_s_inprocess": rule["inprocess"]["reset_s"],
         "layers_us_per_step_fmu": rule["fmu"]["layers_us_per_step"],
         "layers_us_per_step_inprocess": rule["inprocess"]["layers_us_per_step"],
+        "env_steps_per_s_fmu_random": results["random"]["fmu"]["env_steps_per_s"],
+        "train_env_steps_per_s": None if training is None else training["env_steps_per_s"],
+        "train_agent_share": None if training is None else training["agent_share"],
         "headline_workload": "rule",
         "workloads": results,
+        "training": training,
         "machine": {"cpu_count": os.cpu_count(), "python": platform.python_version(),
-                    "platform": platform.platform()},
-        "command": f"python bench/twin_speed.py --episodes {args.episodes}",
+                    "platform": platform.platform(),
+                    "load_average_1min": [load_before, os.getloadavg()[0]]},
+        "command": f"python bench/twin_speed.py --episodes {args.episodes} "
+                   f"--train-steps {args.train_steps}",
     }
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps(summary, indent=2) + "\n")
@@ -164,6 +207,11 @@ def main() -> None:
             print(f"{w:8} {kind:10} {r['env_steps_per_s']:8.1f} {1e3 * r['reset_s']:9.2f} "
                   f"{r['success_rate']:8.2f}  {layers}")
         print(f"{w:8} overhead_ratio (inprocess/fmu) = {res['overhead_ratio']:.3f}")
+    if training is not None:
+        print(f"training (MAPPO, {training['num_envs']} env processes, {training['env_steps']} "
+              f"steps): {training['env_steps_per_s']:.0f} env steps/s, agent "
+              f"{training['agent_share']:.1%}, env {training['env_share']:.1%} of the loop")
+    print(f"load average (1 min) before / after: {load_before:.2f} / {os.getloadavg()[0]:.2f}")
     print(f"wrote {args.out}")
 
 
