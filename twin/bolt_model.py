@@ -267,7 +267,7 @@ class ContactModel:
 
 # ---------------------------------------------------------------------- compiled contact law
 CONTACT_LIBRARY = "bolt_contact.so"
-_CONTACT_ABI_VERSION = 1  # BT_ABI_VERSION in twin/contact/bolt_contact.h
+_CONTACT_ABI_VERSION = 2  # BT_ABI_VERSION in twin/contact/bolt_contact.h
 _MAX_RIM = 64  # BT_MAX_RIM
 _HERE = Path(__file__).resolve().parent
 _CONTACT_SOURCES = _HERE / "contact"  # present in the repository, not in the FMU
@@ -314,11 +314,12 @@ def _contact_library() -> ctypes.CDLL:
         raise BoltModelError(f"{path} was built from another bt_contact layout "
                              f"(ABI {lib.bt_abi_version()}, expected {_CONTACT_ABI_VERSION})")
     d, p, i = ctypes.c_double, ctypes.c_void_p, ctypes.c_int
-    for name, args, res in (("bt_wrench", [p] * 8, i),
-                            ("bt_generalized_force", [p, *[d] * 12, p], i),
+    # Pointers go in as plain addresses (c_void_p from an int): the cheapest conversion
+    # ctypes has (a call costs ~1 us; twelve double arguments cost 2 us).
+    for name, args, res in (("bt_wrench", [p] * 8, i), ("bt_generalized_force", [p] * 4, i),
                             ("bt_generalized_jacobian", [p, p, p, d, d, p], i),
-                            ("bt_deepest_penetration", [p, p, p], None),
-                            ("bt_contact_outputs", [p, p, p, p], None)):
+                            ("bt_deepest_penetration", [p] * 3, None),
+                            ("bt_contact_outputs", [p] * 4, None)):
         fn = getattr(lib, name)
         fn.argtypes, fn.restype = args, res
     _LIBRARY.append(lib)
@@ -329,8 +330,8 @@ class CompiledContact:
     """:class:`ContactModel` compiled (``twin/contact/bolt_contact.cpp``, through ctypes).
 
     Same law, same operation order (agrees with the reference to rounding), plus its exact
-    Jacobian by forward-mode differentiation. Each call costs about 2 us (ctypes) instead
-    of 12 us (Python) for the force and 150 us for the finite-difference Jacobian.
+    Jacobian by forward-mode differentiation. A force or Jacobian call costs about 1 us
+    (ctypes) instead of 19 us (Python force) and 250 us (finite-difference Jacobian).
     """
 
     def __init__(self, model: ContactModel) -> None:
@@ -347,19 +348,19 @@ class CompiledContact:
         for i, (bx, by) in enumerate(model.rim_local):
             c.rim_local[i][0], c.rim_local[i][1] = bx, by
         self._addr = ctypes.addressof(c)
-        self._out = (ctypes.c_double * 6)()
-        self._out_addr = ctypes.addressof(self._out)
-        self._jac = (ctypes.c_double * 36)()
+        dbl = ctypes.c_double
+        # Argument and result buffers, reused by every call; their addresses once.
+        self._q, self._q_t, self._out = (dbl * 6)(), (dbl * 6)(), (dbl * 6)()
+        self._jac, self._pen, self._out4 = (dbl * 36)(), (dbl * 2)(), (dbl * 4)()
+        self._a_q, self._a_q_t, self._a_out, self._a_jac, self._a_pen, self._a_out4 = (
+            ctypes.addressof(b) for b in (self._q, self._q_t, self._out, self._jac,
+                                          self._pen, self._out4))
         self._jac_np = np.ctypeslib.as_array(self._jac).reshape(6, 6)
-        self._q = (ctypes.c_double * 6)()
-        self._q_t = (ctypes.c_double * 6)()
         self._force = lib.bt_generalized_force
         self._jacobian = lib.bt_generalized_jacobian
         self._wrench = lib.bt_wrench
         self._penetration = lib.bt_deepest_penetration
-        self._pen = (ctypes.c_double * 2)()
         self._outputs = lib.bt_contact_outputs
-        self._out4 = (ctypes.c_double * 4)()
 
     def set_reference(self, ref: Vec3) -> None:
         """Reference coordinates of the node the generalized force acts on."""
@@ -367,41 +368,43 @@ class CompiledContact:
 
     def generalized(self, q: Vec3, q_t: Vec3) -> list[float]:
         """:meth:`ContactModel.generalized` at the reference set by :meth:`set_reference`."""
-        self._force(self._addr, *q, *q_t, self._out_addr)
+        self._q[:], self._q_t[:] = q, q_t
+        self._force(self._addr, self._a_q, self._a_q_t, self._a_out)
         return self._out[:]
 
     def jacobian(self, q: Vec3, q_t: Vec3, f_q: float, f_qt: float) -> np.ndarray:
         """``-(f_q dF/dq + f_qt dF/dq_t)`` (Exudyn's jacobianUserFunction); a view into a
         buffer the next call overwrites."""
         self._q[:], self._q_t[:] = q, q_t
-        self._jacobian(self._addr, self._q, self._q_t, f_q, f_qt, self._jac)
+        self._jacobian(self._addr, self._a_q, self._a_q_t, f_q, f_qt, self._a_jac)
         return self._jac_np
 
     # Exudyn's user-function signatures, one Python frame per call (they run every Newton
     # iteration).
     def force_user_function(self, mbs: Any, t: float, item: int, q: Vec3, q_t: Vec3
                             ) -> list[float]:
-        self._force(self._addr, *q, *q_t, self._out_addr)
+        self._q[:], self._q_t[:] = q, q_t
+        self._force(self._addr, self._a_q, self._a_q_t, self._a_out)
         return self._out[:]
 
     def jacobian_user_function(self, mbs: Any, t: float, item: int, q: Vec3, q_t: Vec3,
                                f_ode2: float, f_ode2_t: float) -> np.ndarray:
         self._q[:], self._q_t[:] = q, q_t
-        self._jacobian(self._addr, self._q, self._q_t, f_ode2, f_ode2_t, self._jac)
+        self._jacobian(self._addr, self._a_q, self._a_q_t, f_ode2, f_ode2_t, self._a_jac)
         return self._jac_np
 
     def deepest_penetration(self, q: Vec3) -> tuple[float, float]:
         """Deepest penetration (m, negative: clear) at the hole edges and the bearing rim
         with the node at ``q``."""
         self._q[:] = q
-        self._penetration(self._addr, self._q, self._pen)
+        self._penetration(self._addr, self._a_q, self._a_pen)
         return self._pen[0], self._pen[1]
 
     def outputs(self, q: Vec3, q_t: Vec3) -> tuple[float, float, float, float]:
         """Sums of the wall and of the bearing normal forces (N), deepest wall and bearing
         penetration (m, negative: clear) with the node at ``(q, q_t)``."""
         self._q[:], self._q_t[:] = q, q_t
-        self._outputs(self._addr, self._q, self._q_t, self._out4)
+        self._outputs(self._addr, self._a_q, self._a_q_t, self._a_out4)
         out = self._out4
         return out[0], out[1], out[2], out[3]
 
@@ -411,8 +414,9 @@ class CompiledContact:
         n_e, n_r = len(self.model.edge_z_m), len(self.model.rim_local)
         wall, bearing = (dbl * n_e)(), (dbl * n_r)()
         r = np.asarray(rot, dtype=float).reshape(9)
-        self._wrench(self._addr, (dbl * 3)(*pos), (dbl * 9)(*r), (dbl * 3)(*vel),
-                     (dbl * 3)(*omega), self._out, wall, bearing)
+        args = ((dbl * 3)(*pos), (dbl * 9)(*r), (dbl * 3)(*vel), (dbl * 3)(*omega), self._out,
+                wall, bearing)  # alive until the call returns
+        self._wrench(self._addr, *(ctypes.addressof(b) for b in args))
         out = self._out
         return Wrench((out[0], out[1], out[2]), (out[3], out[4], out[5]), tuple(wall),
                       tuple(bearing))

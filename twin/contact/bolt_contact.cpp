@@ -245,10 +245,10 @@ __attribute__((visibility("default"))) int bt_wrench(const bt_contact* c, const 
     return wrench(*c, pos, r, vel, omega, out, out + 3, wall_n, bearing_n);
 }
 
-__attribute__((visibility("default"))) int bt_generalized_force(
-    const bt_contact* c, double q0, double q1, double q2, double q3, double q4, double q5,
-    double v0, double v1, double v2, double v3, double v4, double v5, double out[6]) {
-    const double q[6] = {q0, q1, q2, q3, q4, q5}, q_t[6] = {v0, v1, v2, v3, v4, v5};
+__attribute__((visibility("default"))) int bt_generalized_force(const bt_contact* c,
+                                                                const double q[6],
+                                                                const double q_t[6],
+                                                                double out[6]) {
     return generalized(*c, q, q_t, out);
 }
 

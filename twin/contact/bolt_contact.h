@@ -13,7 +13,7 @@ extern "C" {
 
 #define BT_MAX_EDGES 2
 #define BT_MAX_RIM 64
-#define BT_ABI_VERSION 1
+#define BT_ABI_VERSION 2
 
 /* Mirrors ContactModel (same names); laid out for ctypes (twin/bolt_model.py). */
 typedef struct {
@@ -44,9 +44,8 @@ int bt_wrench(const bt_contact *c, const double pos[3], const double rot[9],
 
 /* Generalized contact force on the node's coordinates at (q, q_t): Exudyn's
  * forceUserFunction. Returns the number of touching contacts (0: out is all zeros). */
-int bt_generalized_force(const bt_contact *c, double q0, double q1, double q2, double q3,
-                         double q4, double q5, double v0, double v1, double v2, double v3,
-                         double v4, double v5, double out[6]);
+int bt_generalized_force(const bt_contact *c, const double q[6], const double q_t[6],
+                         double out[6]);
 
 /* Deepest penetration (m; negative: clear) at the hole edges (out[0]) and the bearing rim
  * (out[1]) with the node at q: the model's plausibility check after a step. */
