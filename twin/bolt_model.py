@@ -41,6 +41,7 @@ advanced incrementally by moving the solver's end time.
 from __future__ import annotations
 
 import ctypes
+import functools
 import math
 import weakref
 from dataclasses import dataclass, replace
@@ -524,15 +525,7 @@ class BoltModel:
         return s
 
     def _inertia(self) -> Any:
-        g = self.geometry
-        r_shank = 0.5 * g.bolt_diameter_mm * MM
-        shank = InertiaCylinder(STEEL_DENSITY_KG_M3, g.bolt_length_mm * MM, r_shank, axis=2)
-        # Hex head as a cylinder of equal area (same mass, near-identical inertia).
-        s = g.head_across_flats_mm * MM
-        r_head = math.sqrt((math.sqrt(3.0) / 2.0) * s * s / math.pi)
-        head = InertiaCylinder(STEEL_DENSITY_KG_M3, g.head_height_mm * MM, r_head, axis=2)
-        return (shank.Translated([0, 0, -0.5 * g.bolt_length_mm * MM])
-                + head.Translated([0, 0, 0.5 * g.head_height_mm * MM]))
+        return _bolt_inertia(self.geometry)
 
     def placement(self, pose: BoltPose) -> tuple[np.ndarray, np.ndarray]:
         """Rotation matrix and bearing-face centre (m) of a bolt placed in ``pose``."""
@@ -897,6 +890,20 @@ class BoltModel:
         self._settings.timeIntegration.generalizedAlpha.computeInitialAccelerations = False
         self._fresh = True  # the next advance starts the solver from this state
         self._outputs = None
+
+
+@functools.lru_cache(maxsize=16)
+def _bolt_inertia(g: JointGeometry) -> Any:
+    """Inertia of the bolt about its body frame (cached: an FMU reset builds a new model,
+    and this costs 0.2 ms of Exudyn's Python utilities)."""
+    r_shank = 0.5 * g.bolt_diameter_mm * MM
+    shank = InertiaCylinder(STEEL_DENSITY_KG_M3, g.bolt_length_mm * MM, r_shank, axis=2)
+    # Hex head as a cylinder of equal area (same mass, near-identical inertia).
+    s = g.head_across_flats_mm * MM
+    r_head = math.sqrt((math.sqrt(3.0) / 2.0) * s * s / math.pi)
+    head = InertiaCylinder(STEEL_DENSITY_KG_M3, g.head_height_mm * MM, r_head, axis=2)
+    return (shank.Translated([0, 0, -0.5 * g.bolt_length_mm * MM])
+            + head.Translated([0, 0, 0.5 * g.head_height_mm * MM]))
 
 
 def _xy(values: Any) -> tuple[float, float]:
