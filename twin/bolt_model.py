@@ -120,7 +120,7 @@ class BoltModelParams:
     contact_law: Literal["compiled", "python"] = "compiled"
     """``compiled``: the contact law and its exact Jacobian from ``twin/contact`` (C++,
     built by ``make``); ``python``: the reference :class:`ContactModel` with a
-    finite-difference Jacobian (same physics, about 10x slower)."""
+    finite-difference Jacobian (same physics, 3-8x slower)."""
 
 
 def _penalty(delta: float, width: float) -> float:
@@ -331,8 +331,8 @@ class CompiledContact:
     """:class:`ContactModel` compiled (``twin/contact/bolt_contact.cpp``, through ctypes).
 
     Same law, same operation order (agrees with the reference to rounding), plus its exact
-    Jacobian by forward-mode differentiation. A force or Jacobian call costs about 1 us
-    (ctypes) instead of 19 us (Python force) and 250 us (finite-difference Jacobian).
+    Jacobian by forward-mode differentiation. A force call costs about 1 us and a Jacobian
+    2-4 us (ctypes) instead of 12 us and 200 us (Python, finite differences).
     """
 
     def __init__(self, model: ContactModel) -> None:
