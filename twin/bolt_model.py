@@ -566,7 +566,6 @@ class BoltModel:
         mbs = self._sc.AddSystem()
         self._mbs = mbs
         rot, face = self.placement(pose)
-        self._rot0 = rot
         self._axis0 = [float(v) for v in rot[:, 2]]
         inertia = self._inertia()
         mass = inertia.Mass()
