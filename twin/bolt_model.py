@@ -17,7 +17,10 @@ Physics (SI units inside Exudyn, mm/deg/N at this module's interface):
   regularised Coulomb friction, applied as one generalized force on the bolt's node
   (``ObjectGenericODE2`` with force and Jacobian user functions). Exudyn's own contact
   objects were tried first; their discontinuous stick/slip iteration failed to converge
-  at every grazing contact and friction reversal.
+  at every grazing contact and friction reversal. The Python class is the readable
+  reference; the model runs the same law compiled (``twin/contact/bolt_contact.cpp``,
+  C++ through ctypes, built by ``make``, shipped in the FMU's resources), whose exact
+  Jacobian comes from forward-mode differentiation of that code.
 * **Socket**: an ``ObjectConnectorRigidBodySpringDamper`` between the shaft (ground
   marker whose offset follows the servo position, linearly interpolated inside each
   communication step) and the head centre: lateral, axial and rotational stiffness.
@@ -30,17 +33,20 @@ Physics (SI units inside Exudyn, mm/deg/N at this module's interface):
   counter-force and counter-moment), so the placed pose is an exact equilibrium.
 
 Time integration: Exudyn's implicit solver as damped Newmark (the bolt's millisecond
-modes are of no interest, the servo moves over tens of ms) with modified Newton (Jacobian
-supplied by finite differences of the contact force, skipped when no contact is near),
-initialised once per episode and advanced incrementally by moving the solver's end time.
+modes are of no interest, the servo moves over tens of ms) with full Newton (the contact
+force's exact Jacobian supplied by the compiled law), initialised once per episode and
+advanced incrementally by moving the solver's end time.
 """
 
 from __future__ import annotations
 
+import ctypes
+import functools
 import math
 import weakref
 from dataclasses import dataclass, replace
-from typing import Any, NamedTuple
+from pathlib import Path
+from typing import Any, Literal, NamedTuple
 
 import exudyn as exu
 import exudyn.itemInterface as eii
@@ -111,6 +117,10 @@ class BoltModelParams:
     newmark_gamma: float = 0.8
     """Newmark gamma (> 0.5 damps the bolt's millisecond modes; beta = (gamma+1/2)^2/4).
     Newmark keeps no algorithmic state, so a restored FMU state continues bit-exactly."""
+    contact_law: Literal["compiled", "python"] = "compiled"
+    """``compiled``: the contact law and its exact Jacobian from ``twin/contact`` (C++,
+    built by ``make``); ``python``: the reference :class:`ContactModel` with a
+    finite-difference Jacobian (same physics, 3-8x slower)."""
 
 
 def _penalty(delta: float, width: float) -> float:
@@ -243,12 +253,202 @@ class ContactModel:
             bearing.append(fn)
         return Wrench((fx, fy, fz), (tx, ty, tz), tuple(wall), tuple(bearing))
 
+    def generalized(self, ref: Vec3, q: Vec3, q_t: Vec3) -> list[float]:
+        """Generalized contact force on an Rxyz node's coordinates ``(x, y, z, a0, a1, a2)``
+        (relative to the node's reference coordinates ``ref``) and their velocities."""
+        rot, g_mat = _rot_xyz_and_g(ref[3] + q[3], ref[4] + q[4], ref[5] + q[5])
+        omega = [g_mat[i][0] * q_t[3] + g_mat[i][1] * q_t[4] + g_mat[i][2] * q_t[5]
+                 for i in range(3)]
+        w = self.wrench((ref[0] + q[0], ref[1] + q[1], ref[2] + q[2]), rot,
+                        (q_t[0], q_t[1], q_t[2]), omega)
+        t = w.torque
+        return [*w.force, *(g_mat[0][j] * t[0] + g_mat[1][j] * t[1] + g_mat[2][j] * t[2]
+                            for j in range(3))]
+
+
+# ---------------------------------------------------------------------- compiled contact law
+CONTACT_LIBRARY = "bolt_contact.so"
+_CONTACT_ABI_VERSION = 2  # BT_ABI_VERSION in twin/contact/bolt_contact.h
+_MAX_RIM = 64  # BT_MAX_RIM
+_HERE = Path(__file__).resolve().parent
+_CONTACT_SOURCES = _HERE / "contact"  # present in the repository, not in the FMU
+
+
+class _CContact(ctypes.Structure):
+    """``bt_contact`` of ``twin/contact/bolt_contact.h``."""
+
+    _fields_ = [*((name, ctypes.c_double) for name in (
+        "clearance_m", "r_shank_m", "plate_z_m", "k_wall", "c_wall", "k_bearing", "c_bearing",
+        "mu_wall", "mu_bearing", "v_reg", "width_m")),
+        ("ref", ctypes.c_double * 6), ("n_edges", ctypes.c_int), ("n_rim", ctypes.c_int),
+        ("edge_z_m", ctypes.c_double * 2), ("rim_local", (ctypes.c_double * 2) * _MAX_RIM)]
+
+
+def contact_library_path() -> Path:
+    """The compiled contact law: beside this module (inside the BoltExudyn FMU's resources)
+    or in the repository's ``build/contact`` (built by ``make``)."""
+    bundled = _HERE / CONTACT_LIBRARY
+    if bundled.is_file():
+        return bundled
+    built = _HERE.parent / "build" / "contact" / CONTACT_LIBRARY
+    if not built.is_file():
+        raise BoltModelError(f"the compiled contact law {built} is missing: build it with "
+                             "`make fmus` (or use contact_law='python')")
+    sources = [f for f in _CONTACT_SOURCES.glob("*") if f.suffix in (".cpp", ".h", ".txt")]
+    if any(f.stat().st_mtime > built.stat().st_mtime for f in sources):
+        raise BoltModelError(f"{built} is older than its sources in {_CONTACT_SOURCES}: "
+                             "rebuild it with `make fmus`")
+    return built
+
+
+_LIBRARY: list[ctypes.CDLL] = []  # loaded once per process
+
+
+def _contact_library() -> ctypes.CDLL:
+    if _LIBRARY:
+        return _LIBRARY[0]
+    path = contact_library_path()
+    lib = ctypes.CDLL(str(path))
+    lib.bt_abi_version.restype = ctypes.c_int
+    lib.bt_abi_version.argtypes = []
+    if lib.bt_abi_version() != _CONTACT_ABI_VERSION:
+        raise BoltModelError(f"{path} was built from another bt_contact layout "
+                             f"(ABI {lib.bt_abi_version()}, expected {_CONTACT_ABI_VERSION})")
+    d, p, i = ctypes.c_double, ctypes.c_void_p, ctypes.c_int
+    # Pointers go in as plain addresses (c_void_p from an int): the cheapest conversion
+    # ctypes has (a call costs ~1 us; twelve double arguments cost 2 us).
+    for name, args, res in (("bt_wrench", [p] * 8, i), ("bt_generalized_force", [p] * 4, i),
+                            ("bt_generalized_jacobian", [p, p, p, d, d, p], i),
+                            ("bt_deepest_penetration", [p] * 3, None),
+                            ("bt_contact_outputs", [p] * 4, None)):
+        fn = getattr(lib, name)
+        fn.argtypes, fn.restype = args, res
+    _LIBRARY.append(lib)
+    return lib
+
+
+class CompiledContact:
+    """:class:`ContactModel` compiled (``twin/contact/bolt_contact.cpp``, through ctypes).
+
+    Same law, same operation order (agrees with the reference to rounding), plus its exact
+    Jacobian by forward-mode differentiation. A force call costs about 1 us and a Jacobian
+    2-4 us (ctypes) instead of 12 us and 200 us (Python, finite differences).
+    """
+
+    def __init__(self, model: ContactModel) -> None:
+        if len(model.rim_local) > _MAX_RIM or len(model.edge_z_m) > 2:
+            raise ValueError(f"the compiled contact law takes at most {_MAX_RIM} rim points "
+                             "and 2 hole edges")
+        self.model = model
+        lib = _contact_library()
+        c = self._c = _CContact()
+        for name, _ in _CContact._fields_[:11]:
+            setattr(c, name, getattr(model, name))
+        c.n_edges, c.n_rim = len(model.edge_z_m), len(model.rim_local)
+        c.edge_z_m[:len(model.edge_z_m)] = model.edge_z_m
+        for i, (bx, by) in enumerate(model.rim_local):
+            c.rim_local[i][0], c.rim_local[i][1] = bx, by
+        self._addr = ctypes.addressof(c)
+        dbl = ctypes.c_double
+        # Argument and result buffers, reused by every call; their addresses once.
+        self._q, self._q_t, self._out = (dbl * 6)(), (dbl * 6)(), (dbl * 6)()
+        self._jac, self._pen, self._out4 = (dbl * 36)(), (dbl * 2)(), (dbl * 4)()
+        self._a_q, self._a_q_t, self._a_out, self._a_jac, self._a_pen, self._a_out4 = (
+            ctypes.addressof(b) for b in (self._q, self._q_t, self._out, self._jac,
+                                          self._pen, self._out4))
+        self._jac_np = np.ctypeslib.as_array(self._jac).reshape(6, 6)
+        self._force = lib.bt_generalized_force
+        self._jacobian = lib.bt_generalized_jacobian
+        self._wrench = lib.bt_wrench
+        self._penetration = lib.bt_deepest_penetration
+        self._outputs = lib.bt_contact_outputs
+
+    def set_reference(self, ref: Vec3) -> None:
+        """Reference coordinates of the node the generalized force acts on."""
+        self._c.ref[:] = [float(v) for v in ref]
+
+    def generalized(self, q: Vec3, q_t: Vec3) -> list[float]:
+        """:meth:`ContactModel.generalized` at the reference set by :meth:`set_reference`."""
+        self._q[:], self._q_t[:] = q, q_t
+        self._force(self._addr, self._a_q, self._a_q_t, self._a_out)
+        return self._out[:]
+
+    def jacobian(self, q: Vec3, q_t: Vec3, f_q: float, f_qt: float) -> np.ndarray:
+        """``-(f_q dF/dq + f_qt dF/dq_t)`` (Exudyn's jacobianUserFunction); a view into a
+        buffer the next call overwrites."""
+        self._q[:], self._q_t[:] = q, q_t
+        self._jacobian(self._addr, self._a_q, self._a_q_t, f_q, f_qt, self._a_jac)
+        return self._jac_np
+
+    # Exudyn's user-function signatures, one Python frame per call (they run every Newton
+    # iteration).
+    def force_user_function(self, mbs: Any, t: float, item: int, q: Vec3, q_t: Vec3
+                            ) -> list[float]:
+        self._q[:], self._q_t[:] = q, q_t
+        self._force(self._addr, self._a_q, self._a_q_t, self._a_out)
+        return self._out[:]
+
+    def jacobian_user_function(self, mbs: Any, t: float, item: int, q: Vec3, q_t: Vec3,
+                               f_ode2: float, f_ode2_t: float) -> np.ndarray:
+        self._q[:], self._q_t[:] = q, q_t
+        self._jacobian(self._addr, self._a_q, self._a_q_t, f_ode2, f_ode2_t, self._a_jac)
+        return self._jac_np
+
+    def deepest_penetration(self, q: Vec3) -> tuple[float, float]:
+        """Deepest penetration (m, negative: clear) at the hole edges and the bearing rim
+        with the node at ``q``."""
+        self._q[:] = q
+        self._penetration(self._addr, self._a_q, self._a_pen)
+        return self._pen[0], self._pen[1]
+
+    def outputs(self, q: Vec3, q_t: Vec3) -> tuple[float, float, float, float]:
+        """Sums of the wall and of the bearing normal forces (N), deepest wall and bearing
+        penetration (m, negative: clear) with the node at ``(q, q_t)``."""
+        self._q[:], self._q_t[:] = q, q_t
+        self._outputs(self._addr, self._a_q, self._a_q_t, self._a_out4)
+        out = self._out4
+        return out[0], out[1], out[2], out[3]
+
+    def wrench(self, pos: Vec3, rot: Mat3, vel: Vec3, omega: Vec3) -> Wrench:
+        """:meth:`ContactModel.wrench`, compiled."""
+        dbl = ctypes.c_double
+        n_e, n_r = len(self.model.edge_z_m), len(self.model.rim_local)
+        wall, bearing = (dbl * n_e)(), (dbl * n_r)()
+        r = np.asarray(rot, dtype=float).reshape(9)
+        args = ((dbl * 3)(*pos), (dbl * 9)(*r), (dbl * 3)(*vel), (dbl * 3)(*omega), self._out,
+                wall, bearing)  # alive until the call returns
+        self._wrench(self._addr, *(ctypes.addressof(b) for b in args))
+        out = self._out
+        return Wrench((out[0], out[1], out[2]), (out[3], out[4], out[5]), tuple(wall),
+                      tuple(bearing))
+
+
+#: Sub-step refinements of a communication step that failed or ended implausibly.
+RETRY_REFINEMENTS = (1, 8, 64)
+#: A penetration this deep is a spurious root of Newton's iteration (the bolt flipped through
+#: the wall), not a contact state: 0.1 mm of wall overlap carries 2 kN, several times what
+#: the socket can push (shaft travel x socket stiffness, 600 N in the default station).
+IMPLAUSIBLE_PENETRATION_M = 1e-4
 
 #: Parameters the BoltExudyn FMU exposes besides the geometry (the rest are numerics).
 FMU_PHYSICS_PARAMS = ("friction_wall", "friction_bearing", "socket_stiffness_n_per_mm",
                       "socket_axial_stiffness_n_per_mm", "socket_rot_stiffness_nmm_per_deg",
                       "socket_angular_play_deg", "socket_slip_moment_nmm",
                       "washer_stiffness_n_per_mm", "time_step_s")
+
+
+class BoltOutputs(NamedTuple):
+    """What the model reports after a step (true values; units in the names)."""
+
+    pose: BoltPose
+    wall_force_n: float
+    """Sum of the normal forces at the hole edges."""
+    bearing_force_n: float
+    """Sum of the normal forces at the bearing rim points."""
+    wall_penetration_mm: float
+    """Deepest penetration of the shank into a hole edge (0 if clear)."""
+    bearing_penetration_mm: float
+    """Deepest penetration of the bearing rim into the plate (0 if clear)."""
 
 
 @dataclass
@@ -277,13 +477,17 @@ class BoltModel:
         self._solver: Any = None
         self._settings = self._make_settings()
         self.time_s = 0.0
-        self._shaft0_mm = np.zeros(2)  # shaft position at the start of the current step
-        self._shaft1_mm = np.zeros(2)  # ... and at its end
+        self._shaft0_mm = (0.0, 0.0)  # shaft position at the start of the current step
+        self._shaft1_mm = (0.0, 0.0)  # ... and at its end
+        self._shaft_ref_mm = (0.0, 0.0)  # ... and at reset (socket resting on the head)
         self._t0 = 0.0
         self._h = 0.0
-        self._float = np.zeros(2)  # float orientation (tilt about x, y) relative to placement
+        self._float = (0.0, 0.0)  # float orientation (tilt about x, y) relative to placement
         self._placement: BoltPose | None = None
+        self._outputs: BoltOutputs | None = None
         self.contact = ContactModel.from_params(params)
+        self._compiled = CompiledContact(self.contact) if params.contact_law == "compiled" \
+            else None
 
     # ------------------------------------------------------------------ building
     def _make_settings(self) -> Any:
@@ -300,14 +504,19 @@ class BoltModel:
         ga.useNewmark = True
         ga.newmarkGamma = p.newmark_gamma
         ga.newmarkBeta = 0.25 * (p.newmark_gamma + 0.5) ** 2
-        # Modified Newton (Jacobian kept while Newton contracts by 0.9 per iteration): on
-        # random actions 30 % more steps/s than full Newton, on the rule policy the same.
-        ti.newton.useModifiedNewton = True
+        # Full Newton: the contact Jacobian is exact and costs one compiled call, so a kept
+        # (modified-Newton) Jacobian only adds iterations (5.7 -> 3.4 per step, rule).
+        ti.newton.useModifiedNewton = self.params.contact_law == "python"
         ti.newton.modifiedNewtonContractivity = 0.9
         # Residuals are forces in N: 1e-4 N is far below every force of interest, while
         # 1e-10 N cannot be reached with stiff contacts and stalls Newton.
         ti.newton.relativeTolerance = 1e-5
         ti.newton.absoluteTolerance = 1e-4
+        # In a hard jam a long Newton wander can end on a spurious root (the bolt flipped
+        # through the wall). Judge convergence against the step's true initial residual and
+        # give up after 12 iterations: the step is then halved, which converges.
+        ti.newton.adaptInitialResidual = False
+        ti.newton.maxIterations = 12
         ti.discontinuous.maxIterations = 3
         ti.discontinuous.iterationTolerance = 1e-4
         ti.adaptiveStep = True  # halve the step where a contact closes hard
@@ -316,15 +525,7 @@ class BoltModel:
         return s
 
     def _inertia(self) -> Any:
-        g = self.geometry
-        r_shank = 0.5 * g.bolt_diameter_mm * MM
-        shank = InertiaCylinder(STEEL_DENSITY_KG_M3, g.bolt_length_mm * MM, r_shank, axis=2)
-        # Hex head as a cylinder of equal area (same mass, near-identical inertia).
-        s = g.head_across_flats_mm * MM
-        r_head = math.sqrt((math.sqrt(3.0) / 2.0) * s * s / math.pi)
-        head = InertiaCylinder(STEEL_DENSITY_KG_M3, g.head_height_mm * MM, r_head, axis=2)
-        return (shank.Translated([0, 0, -0.5 * g.bolt_length_mm * MM])
-                + head.Translated([0, 0, 0.5 * g.head_height_mm * MM]))
+        return _bolt_inertia(self.geometry)
 
     def placement(self, pose: BoltPose) -> tuple[np.ndarray, np.ndarray]:
         """Rotation matrix and bearing-face centre (m) of a bolt placed in ``pose``."""
@@ -344,10 +545,10 @@ class BoltModel:
                              f"max tilt {g.max_tilt_deg:.2f} deg)")
         self._placement = BoltPose(*map(float, pose))
         self._build(self._placement)
-        self._shaft_ref_mm = np.asarray(shaft_xy_mm, dtype=float)
-        self._shaft0_mm = self._shaft_ref_mm.copy()
-        self._shaft1_mm = self._shaft_ref_mm.copy()
-        self._float = np.zeros(2)
+        self._outputs = None
+        self._shaft_ref_mm = _xy(shaft_xy_mm)
+        self._shaft0_mm = self._shaft1_mm = self._shaft_ref_mm
+        self._float = (0.0, 0.0)
         self.time_s = 0.0
         self._t0, self._h = 0.0, 0.0
         ti = self._settings.timeIntegration
@@ -365,7 +566,7 @@ class BoltModel:
         mbs = self._sc.AddSystem()
         self._mbs = mbs
         rot, face = self.placement(pose)
-        self._rot0 = rot
+        self._axis0 = [float(v) for v in rot[:, 2]]
         inertia = self._inertia()
         mass = inertia.Mass()
         info = mbs.CreateRigidBody(inertia=inertia, referencePosition=face.tolist(),
@@ -409,7 +610,10 @@ class BoltModel:
         mbs.SetPreStepUserFunction(pre_step)
         mbs.Assemble()
         self._handles = _Handles(body, node, socket, contact)
-        self._socket_rot_k = p.socket_rot_stiffness_nmm_per_deg * 1e-3 * 180.0 / math.pi
+        socket_rot_k = p.socket_rot_stiffness_nmm_per_deg * 1e-3 * 180.0 / math.pi
+        self._play_rad = math.radians(p.socket_angular_play_deg)
+        self._slip_rad = p.socket_slip_moment_nmm * 1e-3 / socket_rot_k  # elastic range
+        self._ref = [float(v) for v in mbs.GetNodeParameter(node, "referenceCoordinates")]
 
     def _socket_stiffness(self) -> np.ndarray:
         p = self.params
@@ -439,21 +643,22 @@ class BoltModel:
         evaluated on the current Newton iterate, with its Jacobian supplied, converges.
         """
         ref = [float(v) for v in mbs.GetNodeParameter(node, "referenceCoordinates")]
+        if self._compiled is not None:
+            self._compiled.set_reference(ref)
+            force, jac = self._compiled.force_user_function, self._compiled.jacobian_user_function
+        else:
+            force, jac = self._reference_contact_functions(ref)
+        return mbs.AddObject(eii.ObjectGenericODE2(
+            # Zero mass: the ObjectRigidBody on the same node carries the inertia.
+            nodeNumbers=[node], massMatrix=np.zeros((6, 6)), forceUserFunction=force,
+            jacobianUserFunction=jac))
+
+    def _reference_contact_functions(self, ref: list[float]) -> tuple[Any, Any]:
+        """Force and finite-difference Jacobian user functions of the Python reference law."""
         contact = self.contact
 
-        def generalized(q: Any, q_t: Any) -> list[float]:
-            """Generalized contact forces on the node's (x, y, z, rx, ry, rz) coordinates."""
-            rot, g_mat = _rot_xyz_and_g(ref[3] + q[3], ref[4] + q[4], ref[5] + q[5])
-            omega = [g_mat[i][0] * q_t[3] + g_mat[i][1] * q_t[4] + g_mat[i][2] * q_t[5]
-                     for i in range(3)]
-            w = contact.wrench((ref[0] + q[0], ref[1] + q[1], ref[2] + q[2]), rot,
-                               (q_t[0], q_t[1], q_t[2]), omega)
-            t = w.torque
-            return [*w.force, *(g_mat[0][j] * t[0] + g_mat[1][j] * t[1] + g_mat[2][j] * t[2]
-                                for j in range(3))]
-
         def force(mbs: Any, t: float, item: int, q: Any, q_t: Any) -> list[float]:
-            return generalized(list(q), list(q_t))
+            return contact.generalized(ref, q, q_t)
 
         def clear_of_contact(q: list[float], margin: float = 1e-6) -> bool:
             rot, _ = _rot_xyz_and_g(ref[3] + q[3], ref[4] + q[4], ref[5] + q[5])
@@ -468,56 +673,55 @@ class BoltModel:
             jac = np.zeros((6, 6))
             if clear_of_contact(q):  # no force nearby: skip the 13 evaluations
                 return jac
-            f0 = np.asarray(generalized(q, q_t))
+            f0 = np.asarray(contact.generalized(ref, q, q_t))
             for vec, fac, eps in ((q, f_ode2, 1e-9), (q_t, f_ode2_t, 1e-6)):
                 if fac == 0.0:
                     continue
                 for i in range(6):
                     orig = vec[i]
                     vec[i] = orig + eps
-                    jac[:, i] -= fac * (np.asarray(generalized(q, q_t)) - f0) / eps
+                    jac[:, i] -= fac * (np.asarray(contact.generalized(ref, q, q_t)) - f0) / eps
                     vec[i] = orig
             return jac
 
-        return mbs.AddObject(eii.ObjectGenericODE2(
-            # Zero mass: the ObjectRigidBody on the same node carries the inertia.
-            nodeNumbers=[node], massMatrix=np.zeros((6, 6)), forceUserFunction=force,
-            jacobianUserFunction=jacobian))
+        return force, jacobian
 
     # ------------------------------------------------------------------ stepping
     def _pre_step(self, mbs: Any, t: float) -> bool:
-        """Shaft position (linear within the communication step) and socket float update."""
+        """Shaft position (linear within the communication step) and socket float update.
+
+        Plain floats: called every solver step, where NumPy's per-call overhead would cost
+        more than the arithmetic (10 us -> 3 us).
+        """
         frac = 1.0 if self._h <= 0.0 else min(1.0, max(0.0, (t - self._t0) / self._h))
-        shaft = self._shaft0_mm + frac * (self._shaft1_mm - self._shaft0_mm)
-        d_shaft = (shaft - self._shaft_ref_mm) * MM
-        tilt = self._relative_tilt()
-        off_rot = self._float_update(tilt)
-        mbs.SetObjectParameter(self._handles.socket, "offset",
-                               [d_shaft[0], d_shaft[1], 0.0, off_rot[0], off_rot[1], 0.0])
+        (x0, y0), (x1, y1), (xr, yr) = self._shaft0_mm, self._shaft1_mm, self._shaft_ref_mm
+        dx = (x0 + frac * (x1 - x0) - xr) * MM
+        dy = (y0 + frac * (y1 - y0) - yr) * MM
+        rot = mbs.GetNodeOutput(self._handles.node, exu.OutputVariableType.RotationMatrix)
+        # Tilt relative to the placement, small rotations about x and y: (R0^T R)[2, 1] and
+        # -(R0^T R)[2, 0], with R0's third column a0.
+        a0 = self._axis0
+        tilt_x = a0[0] * rot[1] + a0[1] * rot[4] + a0[2] * rot[7]
+        tilt_y = -(a0[0] * rot[0] + a0[1] * rot[3] + a0[2] * rot[6])
+        off_x, off_y = self._float_update(tilt_x, tilt_y)
+        mbs.SetObjectParameter(self._handles.socket, "offset", [dx, dy, 0.0, off_x, off_y, 0.0])
         return True
 
-    def _relative_tilt(self) -> np.ndarray:
-        """Bolt tilt relative to the placement, as small rotations about x and y (rad)."""
-        rot = np.asarray(self._mbs.GetNodeOutput(self._handles.node,
-                                                 exu.OutputVariableType.RotationMatrix))
-        rot = rot.reshape(3, 3)
-        rel = self._rot0.T @ rot
-        return np.array([rel[2, 1], -rel[2, 0]])
-
-    def _float_update(self, tilt: np.ndarray) -> np.ndarray:
+    def _float_update(self, tilt_x: float, tilt_y: float) -> tuple[float, float]:
         """Spring rest angle giving dead band, stiff spring and slip of the float."""
-        p = self.params
-        play = math.radians(p.socket_angular_play_deg)
-        slip = p.socket_slip_moment_nmm * 1e-3 / self._socket_rot_k  # elastic range (rad)
-        dev = tilt - self._float
-        n = float(np.hypot(*dev))
+        play, slip = self._play_rad, self._slip_rad
+        fx, fy = self._float
+        dev_x, dev_y = tilt_x - fx, tilt_y - fy
+        n = math.hypot(dev_x, dev_y)
         if n > play + slip:  # the float slips and follows the bolt
-            self._float = tilt - dev * ((play + slip) / n)
-            dev = tilt - self._float
+            scale = (play + slip) / n
+            fx, fy = tilt_x - dev_x * scale, tilt_y - dev_y * scale
+            self._float = (fx, fy)
+            dev_x, dev_y = tilt_x - fx, tilt_y - fy
             n = play + slip
         # Rest angle = float orientation + the part of the deviation inside the play.
-        inside = dev if n <= play else dev * (play / n)
-        return self._float + inside
+        inside = 1.0 if n <= play else play / n
+        return fx + dev_x * inside, fy + dev_y * inside
 
     def advance(self, h: float, shaft_xy_mm: tuple[float, float]) -> None:
         """Integrate ``h`` seconds with the shaft moving linearly to ``shaft_xy_mm``."""
@@ -527,7 +731,10 @@ class BoltModel:
         """Integrate up to ``t_end_s`` with the shaft moving linearly to ``shaft_xy_mm``.
 
         The solver is initialised once per episode; later calls only move its end time,
-        so the Newton Jacobian and all solver data are reused across calls.
+        so all solver data are reused across calls. A step that fails, or whose Newton
+        iteration ends in an implausible state (see ``IMPLAUSIBLE_PENETRATION_M``), is
+        integrated again from its start with 8, then 64 times as many sub-steps;
+        ``BoltModelError`` only if that fails too.
         """
         if self._solver is None:
             raise RuntimeError("BoltModel.advance called before reset")
@@ -535,63 +742,123 @@ class BoltModel:
         if not h > 0.0:
             raise ValueError(f"advance_to({t_end_s}): end time must exceed {self.time_s}")
         self._shaft0_mm = self._shaft1_mm
-        self._shaft1_mm = np.asarray(shaft_xy_mm, dtype=float)
+        self._shaft1_mm = _xy(shaft_xy_mm)
         self._t0, self._h = self.time_s, h
         n = max(1, round(h / self.params.time_step_s))
+        self._outputs = None
+        start = self._step_start()
+        error = ""
+        for refine in RETRY_REFINEMENTS:
+            if refine > 1:
+                self._restart_from(start)
+            error = self._solve(t_end_s, n * refine)
+            if not error:
+                self.time_s = t_end_s
+                return
+        raise BoltModelError(f"Exudyn solver failed between t = {self.time_s:.6f} s and "
+                             f"{t_end_s:.6f} s (also with {n * RETRY_REFINEMENTS[-1]} "
+                             f"sub-steps): {error}")
+
+    def _solve(self, t_end_s: float, n: int) -> str:
+        """``n`` equal steps to ``t_end_s`` (halved where Newton fails); "" or the error."""
+        solver = self._solver
         if self._fresh:
             ti = self._settings.timeIntegration
             ti.startTime, ti.endTime, ti.numberOfSteps = self.time_s, t_end_s, n
-            self._solver.InitializeSolverInitialConditions(self._mbs, self._settings)
+            solver.InitializeSolverInitialConditions(self._mbs, self._settings)
             self._fresh = False
-        else:
-            it = self._solver.it
-            it.startTime, it.endTime, it.numberOfSteps = self.time_s, t_end_s, n
-        if not self._solver.SolveSteps(self._mbs, self._settings):
-            raise BoltModelError(f"Exudyn solver failed between t = {self.time_s:.6f} s and "
-                                 f"{t_end_s:.6f} s: {self._solver.GetErrorString()}")
-        self.time_s = t_end_s
+        it = solver.it
+        it.startTime, it.endTime = self.time_s, t_end_s
+        # Every call starts at the nominal step (not at one the adaptive control reduced in
+        # an earlier call), so a restored state continues exactly like the original. (The
+        # step size, not numberOfSteps, is what SolveSteps reads; each set costs ~0.7 us.)
+        step = (t_end_s - self.time_s) / n
+        if it.currentStepSize != step or it.maxStepSize != step:
+            it.maxStepSize = it.currentStepSize = step
+        if not solver.SolveSteps(self._mbs, self._settings):
+            return str(solver.GetErrorString())
+        deepest = max(self._deepest_penetration(self._mbs.systemData.GetODE2Coordinates()))
+        if not deepest < IMPLAUSIBLE_PENETRATION_M:  # NaN included
+            return f"Newton ended in an implausible state ({deepest / MM:.3g} mm penetration)"
+        return ""
+
+    def _step_start(self) -> tuple[tuple[float, float], Any]:
+        """What :meth:`_restart_from` needs to integrate the current step again."""
+        if self._fresh:  # the solver starts from the Initial configuration, still intact
+            return self._float, None
+        sd = self._mbs.systemData
+        return self._float, (sd.GetSystemState(), sd.GetODE2Coordinates_tt())
+
+    def _restart_from(self, start: tuple[tuple[float, float], Any]) -> None:
+        self._float, saved = start
+        if saved is not None:
+            system, ode2_tt = saved
+            sd, config = self._mbs.systemData, exu.ConfigurationType
+            sd.SetSystemState(system, configuration=config.Initial)
+            sd.SetSystemState(system, configuration=config.Current)
+            sd.SetODE2Coordinates_tt(ode2_tt, configuration=config.Initial)
+            self._settings.timeIntegration.generalizedAlpha.computeInitialAccelerations = False
+        self._fresh = True
 
     # ------------------------------------------------------------------ outputs
+    def outputs(self) -> BoltOutputs:
+        """Posture, contact forces and penetrations now, from one read of the node's state
+        (kept until the state changes: the FMU and the plant ask for several of them)."""
+        if self._outputs is None:
+            self._outputs = self._compute_outputs()
+        return self._outputs
+
+    def _compute_outputs(self) -> BoltOutputs:
+        sd = self._mbs.systemData
+        q = sd.GetODE2Coordinates().tolist()
+        q_t = sd.GetODE2Coordinates_t().tolist()
+        ref = self._ref
+        if self._compiled is not None:  # one compiled call instead of ~15 us of Python
+            wall_n, bearing_n, wall_pen, bearing_pen = self._compiled.outputs(q, q_t)
+        else:
+            rot, g_mat = _rot_xyz_and_g(ref[3] + q[3], ref[4] + q[4], ref[5] + q[5])
+            omega = [g_mat[i][0] * q_t[3] + g_mat[i][1] * q_t[4] + g_mat[i][2] * q_t[5]
+                     for i in range(3)]
+            pos = (ref[0] + q[0], ref[1] + q[1], ref[2] + q[2])
+            w = self.contact.wrench(pos, rot, q_t[:3], omega)
+            wall_n, bearing_n = sum(w.wall_normal_n), sum(w.bearing_normal_n)
+            wall_pen, bearing_pen = self._deepest_penetration(q)
+        # Bolt axis: third column of Rx(a0) Ry(a1) Rz(a2) (see _rot_xyz_and_g).
+        a0, a1 = ref[3] + q[3], ref[4] + q[4]
+        c1 = math.cos(a1)
+        ax, ay, az = math.sin(a1), -math.sin(a0) * c1, math.cos(a0) * c1
+        k2 = self.geometry.head_centre_height_mm * MM  # head centre on the axis
+        pose = BoltPose(math.degrees(math.atan2(ax, az)), math.degrees(math.atan2(ay, az)),
+                        (ref[0] + q[0] + k2 * ax) / MM, (ref[1] + q[1] + k2 * ay) / MM)
+        return BoltOutputs(pose, wall_n, bearing_n, max(0.0, wall_pen) / MM,
+                           max(0.0, bearing_pen) / MM)
+
+    def _deepest_penetration(self, q: list[float]) -> tuple[float, float]:
+        """Deepest wall and bearing penetration (m, negative: clear) with the node at q."""
+        if self._compiled is not None:
+            return self._compiled.deepest_penetration(q)
+        ref = self._ref
+        rot, _ = _rot_xyz_and_g(ref[3] + q[3], ref[4] + q[4], ref[5] + q[5])
+        pos = (ref[0] + q[0], ref[1] + q[1], ref[2] + q[2])
+        return (max(self.contact.wall_penetration(pos, rot)),
+                max(self.contact.bearing_penetration(pos, rot)))
+
     def pose(self) -> BoltPose:
         """Current posture (true, noise-free)."""
-        g = self.geometry
-        k2 = g.head_centre_height_mm * MM
-        mbs, body = self._mbs, self._handles.body
-        head = mbs.GetObjectOutputBody(body, exu.OutputVariableType.Position,
-                                       localPosition=[0, 0, k2])
-        rot = np.asarray(mbs.GetObjectOutputBody(body, exu.OutputVariableType.RotationMatrix,
-                                                 localPosition=[0, 0, 0])).reshape(3, 3)
-        a = rot[:, 2]
-        return BoltPose(math.degrees(math.atan2(a[0], a[2])),
-                        math.degrees(math.atan2(a[1], a[2])),
-                        head[0] / MM, head[1] / MM)
-
-    def _body_state(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        """Bolt frame origin, rotation matrix, velocity and angular velocity (SI, world)."""
-        mbs, body = self._mbs, self._handles.body
-        out = exu.OutputVariableType
-        pos = np.asarray(mbs.GetObjectOutputBody(body, out.Position, localPosition=[0, 0, 0]))
-        rot = np.asarray(mbs.GetObjectOutputBody(body, out.RotationMatrix,
-                                                 localPosition=[0, 0, 0])).reshape(3, 3)
-        vel = np.asarray(mbs.GetObjectOutputBody(body, out.Velocity, localPosition=[0, 0, 0]))
-        omega = np.asarray(mbs.GetObjectOutputBody(body, out.AngularVelocity,
-                                                   localPosition=[0, 0, 0]))
-        return pos, rot, vel, omega
+        return self.outputs().pose
 
     def contact_forces_n(self) -> tuple[float, float]:
         """Sum of the normal force magnitudes at the hole edges and at the bearing face (N)."""
-        w = self.contact.wrench(*self._body_state())
-        return sum(w.wall_normal_n), sum(w.bearing_normal_n)
+        out = self.outputs()
+        return out.wall_force_n, out.bearing_force_n
 
     def wall_penetration_mm(self) -> float:
         """Deepest penetration of the shank into a hole edge (mm, 0 if clear)."""
-        pos, rot, _, _ = self._body_state()
-        return max(0.0, *self.contact.wall_penetration(pos, rot)) / MM
+        return self.outputs().wall_penetration_mm
 
     def bearing_penetration_mm(self) -> float:
         """Deepest penetration of the bearing rim into the plate (mm, 0 if clear)."""
-        pos, rot, _, _ = self._body_state()
-        return max(0.0, *self.contact.bearing_penetration(pos, rot)) / MM
+        return self.outputs().bearing_penetration_mm
 
     # ------------------------------------------------------------------ state
     def get_state(self) -> dict[str, Any]:
@@ -599,8 +866,8 @@ class BoltModel:
         sd = self._mbs.systemData
         state = [np.asarray(v).tolist() for v in sd.GetSystemState()]
         return {"placement": list(self._placement), "time_s": self.time_s,
-                "shaft_ref_mm": self._shaft_ref_mm.tolist(),
-                "shaft1_mm": self._shaft1_mm.tolist(), "float": self._float.tolist(),
+                "shaft_ref_mm": list(self._shaft_ref_mm),
+                "shaft1_mm": list(self._shaft1_mm), "float": list(self._float),
                 "system_state": state,
                 "ode2_tt": np.asarray(sd.GetODE2Coordinates_tt()).tolist()}
 
@@ -610,8 +877,9 @@ class BoltModel:
         if self._placement != placement or self._solver is None:
             self.reset(placement, tuple(state["shaft_ref_mm"]))
         self.time_s = float(state["time_s"])
-        self._shaft1_mm = np.asarray(state["shaft1_mm"], dtype=float)
-        self._float = np.asarray(state["float"], dtype=float)
+        self._shaft1_mm = _xy(state["shaft1_mm"])
+        fx, fy = map(float, state["float"])
+        self._float = (fx, fy)
         sd = self._mbs.systemData
         sys_state = [np.asarray(v) for v in state["system_state"]]
         sd.SetSystemState(sys_state, configuration=exu.ConfigurationType.Initial)
@@ -620,6 +888,26 @@ class BoltModel:
                                  configuration=exu.ConfigurationType.Initial)
         self._settings.timeIntegration.generalizedAlpha.computeInitialAccelerations = False
         self._fresh = True  # the next advance starts the solver from this state
+        self._outputs = None
+
+
+@functools.lru_cache(maxsize=16)
+def _bolt_inertia(g: JointGeometry) -> Any:
+    """Inertia of the bolt about its body frame (cached: an FMU reset builds a new model,
+    and this costs 0.2 ms of Exudyn's Python utilities)."""
+    r_shank = 0.5 * g.bolt_diameter_mm * MM
+    shank = InertiaCylinder(STEEL_DENSITY_KG_M3, g.bolt_length_mm * MM, r_shank, axis=2)
+    # Hex head as a cylinder of equal area (same mass, near-identical inertia).
+    s = g.head_across_flats_mm * MM
+    r_head = math.sqrt((math.sqrt(3.0) / 2.0) * s * s / math.pi)
+    head = InertiaCylinder(STEEL_DENSITY_KG_M3, g.head_height_mm * MM, r_head, axis=2)
+    return (shank.Translated([0, 0, -0.5 * g.bolt_length_mm * MM])
+            + head.Translated([0, 0, 0.5 * g.head_height_mm * MM]))
+
+
+def _xy(values: Any) -> tuple[float, float]:
+    x, y = values
+    return float(x), float(y)
 
 
 def _rot_xyz_and_g(a0: float, a1: float, a2: float
