@@ -68,7 +68,7 @@ class RolloutBatch(NamedTuple):
     obs: Tensor
     """float32 [N, obs_dim]: normalised observations (the network input)."""
     actions: Action
-    """float32 [N, D] (box) or ``TreeAction`` (int64 [N], float32 [N, 1])."""
+    """float32 [N, D] (box) or ``TreeAction`` (int64 [N], float32 [N, R])."""
     logprobs: Tensor
     """float32 [N]: log pi_old(a|s) of the behaviour policy."""
     values: Tensor
@@ -79,6 +79,9 @@ class RolloutBatch(NamedTuple):
     """float32 [N]: advantages + values (value target)."""
     prior_probs: Tensor | None
     """float32 [N, P]: the path prior used in the rollout, or None."""
+    prior_mean: Tensor | None = None
+    """float32 [N, P, R] (tree) or [N, D] (box): the prior's magnitudes a residual policy
+    adds its means to, or None."""
 
     def take(self, idx: Tensor) -> RolloutBatch:
         """The rows ``idx`` (int64 [M]) of every field."""
@@ -86,7 +89,8 @@ class RolloutBatch(NamedTuple):
                    if isinstance(self.actions, TreeAction) else self.actions[idx])
         return RolloutBatch(self.obs[idx], actions, self.logprobs[idx], self.values[idx],
                             self.advantages[idx], self.returns[idx],
-                            None if self.prior_probs is None else self.prior_probs[idx])
+                            None if self.prior_probs is None else self.prior_probs[idx],
+                            None if self.prior_mean is None else self.prior_mean[idx])
 
 
 class RolloutBuffer:
@@ -94,14 +98,15 @@ class RolloutBuffer:
 
     Fields (all torch, preallocated): ``obs`` float32 [T, B, obs_dim] (normalised);
     ``actions`` float32 [T, B, D] (box) or ``paths`` int64 [T, B] and ``magnitudes`` float32
-    [T, B, 1] (tree); ``logprobs``, ``rewards``, ``values``, ``terminated``, ``truncated``
+    [T, B, R] (tree); ``logprobs``, ``rewards``, ``values``, ``terminated``, ``truncated``
     float32 [T, B]; ``final_values`` float32 [T, B]: V(final obs) on truncated steps, 0
     elsewhere; ``last_value`` float32 [B]: V of the observation after the last step;
-    ``prior_probs`` float32 [T, B, P] if ``store_prior``.
+    ``prior_probs`` float32 [T, B, P] if ``store_prior``; ``prior_mean`` float32
+    [T, B, P, R] (tree) or [T, B, D] (box) if ``store_prior_mean``.
     """
 
     def __init__(self, num_steps: int, num_envs: int, obs_dim: int, action_spec: ActionSpec,
-                 store_prior: bool = False) -> None:
+                 store_prior: bool = False, store_prior_mean: bool = False) -> None:
         for name, size in (("num_steps", num_steps), ("num_envs", num_envs),
                            ("obs_dim", obs_dim)):
             if size < 1:
@@ -114,7 +119,7 @@ class RolloutBuffer:
         self.obs = torch.zeros(t, b, obs_dim, dtype=f32)
         if action_spec.kind == "tree":
             self.paths = torch.zeros(t, b, dtype=torch.int64)
-            self.magnitudes = torch.zeros(t, b, 1, dtype=f32)
+            self.magnitudes = torch.zeros(t, b, action_spec.mag_dim, dtype=f32)
         else:
             self.actions = torch.zeros(t, b, action_spec.dim, dtype=f32)
         self.logprobs = torch.zeros(t, b, dtype=f32)
@@ -126,10 +131,14 @@ class RolloutBuffer:
         self.last_value = torch.zeros(b, dtype=f32)
         self.prior_probs = (torch.zeros(t, b, action_spec.dim, dtype=f32) if store_prior
                             else None)
+        mean_shape = ((action_spec.dim, action_spec.mag_dim) if action_spec.kind == "tree"
+                      else (action_spec.dim,))
+        self.prior_mean = (torch.zeros(t, b, *mean_shape, dtype=f32) if store_prior_mean
+                           else None)
 
     def store(self, t: int, obs: Tensor, action: Action, logprob: Tensor, reward: Tensor,
               value: Tensor, terminated: Tensor, truncated: Tensor, final_value: Tensor,
-              prior_probs: Tensor | None = None) -> None:
+              prior_probs: Tensor | None = None, prior_mean: Tensor | None = None) -> None:
         """Write row ``t``; every argument has leading dimension B (see the class doc)."""
         self.obs[t] = obs
         if isinstance(action, TreeAction):
@@ -147,6 +156,10 @@ class RolloutBuffer:
             if prior_probs is None:
                 raise ValueError("RolloutBuffer.store: prior_probs missing (store_prior=True)")
             self.prior_probs[t] = prior_probs
+        if self.prior_mean is not None:
+            if prior_mean is None:
+                raise ValueError("RolloutBuffer.store: prior_mean missing (store_prior_mean)")
+            self.prior_mean[t] = prior_mean
 
     def next_values(self) -> Tensor:
         """V(s_{t+1}) of the true next state, float32 [T, B], as ``compute_gae`` wants.
@@ -162,10 +175,13 @@ class RolloutBuffer:
         """All N = T * B transitions with their advantages/returns (float32 [T, B])."""
         n = self.num_steps * self.num_envs
         if self.action_spec.kind == "tree":
-            actions: Action = TreeAction(self.paths.reshape(n), self.magnitudes.reshape(n, 1))
+            actions: Action = TreeAction(self.paths.reshape(n),
+                                         self.magnitudes.reshape(n, self.action_spec.mag_dim))
         else:
             actions = self.actions.reshape(n, -1)
         prior = None if self.prior_probs is None else self.prior_probs.reshape(n, -1)
+        mean = (None if self.prior_mean is None
+                else self.prior_mean.reshape(n, *self.prior_mean.shape[2:]))
         return RolloutBatch(self.obs.reshape(n, -1), actions, self.logprobs.reshape(n),
                             self.values.reshape(n), advantages.reshape(n), returns.reshape(n),
-                            prior)
+                            prior, mean)

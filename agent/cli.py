@@ -1,9 +1,13 @@
 """The ``bolttwin`` command line, and ``bolttwin train``: train an algorithm of
 ``agent.mappo`` on a scenario.
 
-    bolttwin train --scenario FILE --algo NAME [--steps N] [--seed S] [--envs N]
-                   [--run-dir DIR] [--resume] [--plant fmu|inprocess]
-                   [--eval-every N] [--eval-episodes N] [--no-progress]
+    bolttwin train --scenario FILE [FILE ...] --algo NAME [--steps N] [--seed S]
+                   [--envs N] [--run-dir DIR] [--resume] [--plant fmu|inprocess]
+                   [--history K] [--no-estimate] [--eval-every N] [--eval-episodes N]
+                   [--no-progress]
+
+Several scenario files (or a quoted glob such as ``'scenarios/*.yaml'``) train one policy
+for all of them: each episode draws one.
                    [--allow-outside-tables]
 
 Hooked into ``twin/cli.py`` by ``add_train_parser(sub)``; also runs on its own as
@@ -16,6 +20,7 @@ runs), so the hook costs the other sub-commands nothing.
 from __future__ import annotations
 
 import argparse
+import glob
 import math
 import sys
 from collections.abc import Sequence
@@ -28,7 +33,8 @@ if TYPE_CHECKING:
     from agent.train import TrainResult
 
 #: Names of ``agent.mappo.ALGORITHMS`` for the help text (``train`` checks the name).
-ALGO_NAMES = "ppo, ppo_tree, ppo_adaptive, mappo, mappo_noprior, mappo_product"
+ALGO_NAMES = ("ppo, ppo_tree, ppo_adaptive, mappo_paper, mappo, mappo_noprior, mappo_product, "
+              "mappo_noresidual, mappo_residual_only")
 
 #: Evaluation rows shown in the summary (evenly spaced, first and last included).
 SUMMARY_ROWS = 6
@@ -38,7 +44,8 @@ def add_train_parser(subparsers: Any) -> argparse.ArgumentParser:
     """Add the ``train`` sub-command to an ``argparse`` sub-parsers object."""
     p = subparsers.add_parser("train", help="train an agent (MAPPO or a baseline) on the twin",
                               description=__doc__.split("\n")[0])
-    p.add_argument("--scenario", type=Path, required=True, help="scenario YAML file")
+    p.add_argument("--scenario", nargs="+", required=True,
+                   help="scenario YAML file(s) or a quoted glob: one policy for all")
     p.add_argument("--algo", required=True, help=f"algorithm: {ALGO_NAMES}")
     p.add_argument("--steps", type=int, default=200_000, help="environment steps in total")
     p.add_argument("--seed", type=int, default=0)
@@ -47,6 +54,12 @@ def add_train_parser(subparsers: Any) -> argparse.ArgumentParser:
                    help="output folder (default runs/<scenario>-<algo>-s<seed>)")
     p.add_argument("--resume", action="store_true", help="continue from run-dir's checkpoint")
     p.add_argument("--plant", choices=["fmu", "inprocess"], default="fmu")
+    p.add_argument("--history", type=int, default=None,
+                   help="vision frames and moves in the observation (default: the algo's)")
+    p.add_argument("--no-estimate", action="store_true",
+                   help="leave the station's pose estimate out of the observation")
+    p.add_argument("--acceptance", choices=["true_state", "measured"], default=None,
+                   help="acceptance rule for every scenario (default: each file's own)")
     p.add_argument("--eval-every", type=int, default=10_000, help="env steps between evals")
     p.add_argument("--eval-episodes", type=int, default=20, help="held-out episodes per eval")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
@@ -59,16 +72,31 @@ def cmd_train(args: argparse.Namespace) -> int:
     from agent.train import train
 
     try:
-        result = train(args.scenario, args.algo, args.steps, seed=args.seed,
+        result = train(expand_scenarios(args.scenario), args.algo, args.steps, seed=args.seed,
                        run_dir=args.run_dir, num_envs=args.envs, plant=args.plant,
                        eval_every=args.eval_every, eval_episodes=args.eval_episodes,
-                       resume=args.resume, progress=not args.no_progress)
+                       resume=args.resume, progress=not args.no_progress,
+                       history=args.history, estimate=False if args.no_estimate else None,
+                       acceptance=args.acceptance)
     except KeyboardInterrupt:
         print("\ninterrupted; the checkpoint of the last update is kept: rerun with --resume "
               "to continue", file=sys.stderr)
         return 130
     print("\n".join(summary_lines(result)))
     return 0
+
+
+def expand_scenarios(patterns: Sequence[str]) -> list[Path]:
+    """Scenario files from paths and globs, in order, each once; ``ValueError`` naming a
+    pattern that matches nothing."""
+    out: list[Path] = []
+    for pattern in patterns:
+        matches = sorted(glob.glob(pattern)) if glob.has_magic(pattern) else [pattern]
+        if not matches:
+            raise ValueError(f"--scenario {pattern!r}: no file matches; expected scenario "
+                             "YAML files or a glob of them")
+        out += [Path(m) for m in matches if Path(m) not in out]
+    return out
 
 
 def _pick(rows: Sequence[dict[str, float]], n: int) -> list[dict[str, float]]:

@@ -1,14 +1,18 @@
 """Batch evaluation of policies on scenario files: ``bolttwin evaluate``.
 
-    bolttwin evaluate --policy RUN|random|rule [...] --scenarios 'scenarios/*.yaml'
+    bolttwin evaluate --policy RUN|random|rule|geometric [...] --scenarios 'scenarios/*.yaml'
                       --episodes N --out DIR [--workers K] [--ray [ADDRESS]]
                       [--plant fmu|inprocess] [--seed S] [--chunk C]
+                      [--acceptance scenario|true_state|measured|both]
 
 Every policy plays every scenario for ``N`` episodes; episode ``i`` resets the env with
 seed ``S + i`` (the same episodes for every policy: paired comparisons), and a table
 scenario (``initial_pose.distribution: table``) starts episode ``i`` at row ``i mod rows``
 of its pose table (rows in order). Policies are ``agent.policies.load_policy`` specs:
-``random``, ``rule`` or a training run folder. The episodes are cut into tasks of ``C``
+``random``, ``rule``, ``geometric`` or a training run folder. ``--acceptance`` plays them
+under the scenario's acceptance rule, under ``true_state`` or ``measured`` acceptance for
+every scenario, or under both (column ``acceptance``; a false accept is the failure
+``false_accept``). The episodes are cut into tasks of ``C``
 consecutive episodes of one policy and scenario; a task function (``run_task``) plays
 them and returns their records. Tasks run on a ``Backend``:
 
@@ -64,14 +68,15 @@ from agent.policies import (
 from twin.scenario import Scenario, ScenarioError, load_scenario
 
 POSE_NAMES = ("theta_xz_deg", "theta_yz_deg", "s_x_mm", "s_y_mm")
-#: The observation's order (``twin.env``): measured ``theta_yz, theta_xz, s_y, s_x``.
-OBS_NAMES = ("theta_yz_deg", "theta_xz_deg", "s_y_mm", "s_x_mm")
+#: ``--acceptance`` values: the scenario's own rule, or one of the two rules for all.
+ACCEPTANCES = ("scenario", "true_state", "measured")
 RESULT_COLUMNS: tuple[str, ...] = (
     "episode_id", "policy", "scenario", "scenario_file", "episode", "seed", "table_row",
+    "acceptance",
     *(f"init_{n}" for n in POSE_NAMES), "init_tilt_max_deg", "init_offset_radial_mm",
-    "success", "steps", "time_to_seat_s",
+    "success", "steps", "time_to_seat_s", "accepted", "false_accept",
     *(f"final_{n}" for n in POSE_NAMES), "final_tilt_max_deg", "final_offset_radial_mm",
-    *(f"final_meas_{n}" for n in OBS_NAMES),
+    *(f"final_meas_{n}" for n in POSE_NAMES), *(f"final_est_{n}" for n in POSE_NAMES),
     "peak_wall_force_n", "jam", "shaft_travel_mm", "failure", "episode_return",
     "tilt_tol_deg", "offset_tol_mm", "plant",
 )
@@ -99,10 +104,14 @@ class EvalTask:
     policy: str
     policy_key: str
     plant: str
+    acceptance: str = "scenario"
+    """``scenario`` (the file's own rule), ``true_state`` or ``measured``."""
 
     @property
     def part_name(self) -> str:
-        return f"{self.policy_key}__{self.scenario_key}__{self.start:06d}-{self.stop:06d}"
+        mode = "" if self.acceptance == "scenario" else f"@{self.acceptance}"
+        return (f"{self.policy_key}{mode}__{self.scenario_key}__{self.start:06d}-"
+                f"{self.stop:06d}")
 
     def __len__(self) -> int:
         return self.stop - self.start
@@ -117,7 +126,7 @@ class TaskResult:
     trajectories: pd.DataFrame
 
 
-_ENVS: dict[tuple[str, str, str], Any] = {}
+_ENVS: dict[tuple[Any, ...], Any] = {}
 
 
 def _limit_threads() -> None:
@@ -128,8 +137,12 @@ def _limit_threads() -> None:
 
 
 @cache
-def _scenario(path: str) -> Scenario:
-    return load_scenario(path)
+def _scenario(path: str, acceptance: str = "scenario") -> Scenario:
+    scenario = load_scenario(path)
+    if acceptance == "scenario":
+        return scenario
+    return scenario.model_copy(update={"episode": scenario.episode.model_copy(
+        update={"acceptance": acceptance})})
 
 
 @cache
@@ -137,16 +150,20 @@ def _policy(spec: str) -> Policy:
     return load_policy(spec)
 
 
-def _env(scenario_file: str, action_type: str, plant: str) -> Any:
-    """One env per (scenario, action type, plant) per process, reused across tasks."""
-    key = (scenario_file, action_type, plant)
+def _env(task: EvalTask, policy: Policy) -> Any:
+    """One env per (scenario, acceptance, action type, layout, plant) per process, reused
+    across tasks."""
+    layout = policy.layout
+    key = (task.scenario_file, task.acceptance, policy.action_type, layout, task.plant)
     if key not in _ENVS:
         from twin.env import BoltPostureEnv
 
         if not _ENVS:
             atexit.register(_close_envs)
-        _ENVS[key] = BoltPostureEnv(_scenario(scenario_file), action_type=action_type,
-                                    plant=plant)  # type: ignore[arg-type]
+        _ENVS[key] = BoltPostureEnv(_scenario(task.scenario_file, task.acceptance),
+                                    action_type=policy.action_type,  # type: ignore[arg-type]
+                                    plant=task.plant,  # type: ignore[arg-type]
+                                    history=layout.history, estimate=layout.estimate)
     return _ENVS[key]
 
 
@@ -159,9 +176,9 @@ def _close_envs() -> None:
 def run_task(task: EvalTask) -> TaskResult:
     """Play the task's episodes (the function every backend runs)."""
     _limit_threads()
-    scenario = _scenario(task.scenario_file)
+    scenario = _scenario(task.scenario_file, task.acceptance)
     policy = _policy(task.policy)
-    env = _env(task.scenario_file, policy.action_type, task.plant)
+    env = _env(task, policy)
     rows, trajectories = [], []
     for episode in range(task.start, task.stop):
         row, trajectory = run_episode(env, policy, scenario, task, episode)
@@ -197,7 +214,7 @@ def run_episode(env: Any, policy: Policy, scenario: Scenario, task: EvalTask, ep
     peak, travel, total = float(info["wall_force_n"]), 0.0, 0.0
     shaft = np.asarray(info["shaft_mm"], dtype=float)
     steps, done = 0, False
-    while steps < scenario.episode.max_steps and not done:
+    while not done:  # the env ends every episode (success, failure, max_steps, a fault)
         obs, reward, terminated, truncated, info = env.step(policy.act(obs))
         steps, done, total = steps + 1, terminated or truncated, total + float(reward)
         poses.append(info["pose"])
@@ -207,16 +224,19 @@ def run_episode(env: Any, policy: Policy, scenario: Scenario, task: EvalTask, ep
         shaft = new_shaft
     success = bool(info["success"])
     failure = None if success else (info["failure"] or "time_limit")
-    episode_id = f"{task.policy_key}/{task.scenario_key}/{episode}"
+    mode = "" if task.acceptance == "scenario" else f"@{task.acceptance}"
+    episode_id = f"{task.policy_key}{mode}/{task.scenario_key}/{episode}"
     row = {
         "episode_id": episode_id, "policy": task.policy_key, "scenario": scenario.name,
         "scenario_file": task.scenario_file, "episode": episode, "seed": seed,
-        "table_row": table_row,
+        "table_row": table_row, "acceptance": scenario.episode.acceptance,
         **_pose_dict("init_", initial), **_pose_summary("init_", initial),
         "success": success, "steps": steps,
         "time_to_seat_s": float(info["time_s"]) if success else math.nan,
+        "accepted": bool(info.get("accepted", False)),
+        "false_accept": info.get("failure") == "false_accept",
         **_pose_dict("final_", info["pose"]), **_pose_summary("final_", info["pose"]),
-        **_pose_dict("final_meas_", obs, OBS_NAMES),
+        **_pose_dict("final_meas_", info["frame"]), **_pose_dict("final_est_", info["estimate"]),
         "peak_wall_force_n": peak, "jam": failure == "jam", "shaft_travel_mm": travel,
         "failure": failure, "episode_return": total,
         "tilt_tol_deg": scenario.episode.tilt_tol_deg,
@@ -406,11 +426,13 @@ def policy_keys(specs: Sequence[str]) -> dict[str, str]:
 
 
 def make_tasks(files: Sequence[ScenarioFile], policies: dict[str, str], episodes: int,
-               chunk: int, seed: int, plant: str) -> list[EvalTask]:
-    """Every policy's episodes of every scenario, in chunks of ``chunk``."""
+               chunk: int, seed: int, plant: str, acceptances: Sequence[str] = ("scenario",)
+               ) -> list[EvalTask]:
+    """Every policy's episodes of every scenario under every acceptance rule, in chunks of
+    ``chunk``."""
     return [EvalTask(str(f.path), f.key, start, min(start + chunk, episodes), seed, spec, key,
-                     plant)
-            for spec, key in policies.items() for f in files
+                     plant, mode)
+            for mode in acceptances for spec, key in policies.items() for f in files
             for start in range(0, episodes, chunk)]
 
 
@@ -528,6 +550,7 @@ class EvalConfig:
     seed: int = 0
     plant: str = "fmu"
     chunk: int = DEFAULT_CHUNK
+    acceptances: Sequence[str] = ("scenario",)
 
 
 @dataclass
@@ -554,6 +577,10 @@ def _check_config(cfg: EvalConfig) -> None:
         raise EvaluateError(f"--chunk = {cfg.chunk}: expected at least 1")
     if cfg.plant not in ("fmu", "inprocess"):
         raise EvaluateError(f"--plant = {cfg.plant!r}: expected fmu or inprocess")
+    bad = [a for a in cfg.acceptances if a not in ACCEPTANCES]
+    if bad or not cfg.acceptances:
+        raise EvaluateError(f"--acceptance = {bad or list(cfg.acceptances)}: expected one of "
+                            f"{', '.join(ACCEPTANCES)} or both")
 
 
 def _progress(total: int, initial: int, enabled: bool) -> Any:
@@ -585,7 +612,8 @@ def plan_evaluation(cfg: EvalConfig) -> EvalPlan:
     for spec in policies:
         load_policy(spec)  # a bad --policy fails here, not in every worker
     check_out_dir(cfg.out, _manifest(files, policies, cfg.seed, cfg.plant))
-    tasks = make_tasks(files, policies, cfg.episodes, cfg.chunk, cfg.seed, cfg.plant)
+    tasks = make_tasks(files, policies, cfg.episodes, cfg.chunk, cfg.seed, cfg.plant,
+                       tuple(dict.fromkeys(cfg.acceptances)))
     return EvalPlan(cfg, tasks, [t for t in tasks if not is_done(cfg.out, t)])
 
 
@@ -610,16 +638,17 @@ def evaluate(cfg: EvalConfig, backend: Backend, progress: bool = True) -> EvalRu
 
 
 def summary_table(results: pd.DataFrame) -> str:
-    """Success rate, mean steps and jams per scenario, as printed at the end."""
-    grouped = results.groupby(["policy", "scenario"], sort=False).agg(
+    """Success rate, mean moves, jams and false accepts per policy, acceptance rule and
+    scenario, as printed at the end."""
+    grouped = results.groupby(["policy", "acceptance", "scenario"], sort=False).agg(
         episodes=("success", "size"), success=("success", "mean"), steps=("steps", "mean"),
-        jams=("jam", "sum"))
-    lines = [f"{'policy':16} {'scenario':24} {'episodes':>8} {'success':>8} {'mean steps':>10} "
-             f"{'jams':>5}"]
+        jams=("jam", "sum"), false=("false_accept", "sum"))
+    lines = [f"{'policy':16} {'acceptance':10} {'scenario':24} {'episodes':>8} {'success':>8} "
+             f"{'mean moves':>10} {'jams':>5} {'false acc':>9}"]
     for r in grouped.itertuples():
-        policy, scenario = r.Index
-        lines.append(f"{policy!s:16} {scenario!s:24} {int(r.episodes):8d} {r.success:8.1%} "
-                     f"{r.steps:10.1f} {int(r.jams):5d}")
+        policy, acceptance, scenario = r.Index
+        lines.append(f"{policy!s:16} {acceptance!s:10} {scenario!s:24} {int(r.episodes):8d} "
+                     f"{r.success:8.1%} {r.steps:10.1f} {int(r.jams):5d} {int(r.false):9d}")
     return "\n".join(lines)
 
 
@@ -629,8 +658,8 @@ def add_evaluate_parser(subparsers: Any) -> argparse.ArgumentParser:
     p = subparsers.add_parser("evaluate", help="evaluate policies on scenario files",
                               description=__doc__.split("\n")[0])
     p.add_argument("--policy", nargs="+", required=True, metavar="POLICY",
-                   help="random, rule, or a training run folder (model.pt, config.json); "
-                        "several: each plays the same episodes")
+                   help="random, rule, geometric, or a training run folder (model.pt, "
+                        "config.json); several: each plays the same episodes")
     p.add_argument("--scenarios", nargs="+", default=["scenarios/*.yaml"],
                    help="scenario files or globs (quote globs)")
     p.add_argument("--episodes", type=int, required=True, help="episodes per scenario")
@@ -642,6 +671,9 @@ def add_evaluate_parser(subparsers: Any) -> argparse.ArgumentParser:
                    help="run the tasks on Ray: a local Ray, or ray.init(ADDRESS)")
     p.add_argument("--plant", choices=["fmu", "inprocess"], default="fmu")
     p.add_argument("--seed", type=int, default=0, help="episode i uses seed SEED + i")
+    p.add_argument("--acceptance", choices=[*ACCEPTANCES, "both"], default="scenario",
+                   help="when an episode ends as corrected: the scenario's rule, the true "
+                        "pose (true_state), the station's estimate (measured), or both")
     p.add_argument("--chunk", type=int, default=DEFAULT_CHUNK,
                    help="episodes per task (and per part file)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
@@ -651,8 +683,9 @@ def add_evaluate_parser(subparsers: Any) -> argparse.ArgumentParser:
 
 def cmd_evaluate(args: argparse.Namespace) -> int:
     """``bolttwin evaluate``: exit 0, 2 on a user error, 1 if a worker died, 130 on ^C."""
+    acceptances = ("true_state", "measured") if args.acceptance == "both" else (args.acceptance,)
     cfg = EvalConfig(args.policy, args.scenarios, args.episodes, args.out, args.seed,
-                     args.plant, args.chunk)
+                     args.plant, args.chunk, acceptances)
     backend: Backend | None = None
     run: EvalRun | None = None
     existed, had_manifest = cfg.out.exists(), (cfg.out / MANIFEST).exists()

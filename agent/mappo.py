@@ -1,10 +1,25 @@
 """MAPPO (model-driven adaptive PPO) and its ablations: configurations of one PPO code path.
 
-MAPPO here is single-agent (METHOD.md): PPO (``agent.ppo``) with the probabilistic tree's
-reduced action set (``action_type="tree"``), the prior network's path probabilities
-(``agent.prior``) mixed into the path choice, and the adaptive cosine reward of the twin
-(``episode.reward = "adaptive"``). Each ingredient is a switch of ``AlgoConfig``; every
-entry of ``ALGORITHMS`` builds the same ``PPO`` class and differs only in those switches.
+MAPPO here is single-agent: PPO (``agent.ppo``) with the probabilistic tree's action set
+(``action_type="tree"``: a leaf under each root, one magnitude per root), a prior on the
+path choice, and the adaptive cosine reward of the twin (``episode.reward = "adaptive"``).
+Each ingredient is a switch of ``AlgoConfig``; every entry of ``ALGORITHMS`` builds the same
+``PPO`` class and differs only in those switches:
+
+* ``prior``: how the prior enters the path choice: ``none``, ``mixture``
+  (``alpha P + (1 - alpha) pi_theta``, alpha annealed) or ``product`` (``pi_theta P``);
+* ``prior_source``: ``network`` (the paper's prior network, trained on the rule's labels)
+  or ``model`` (``agent.prior.ModelPrior``: the contact-aware controller, path *and*
+  magnitudes, from the observation);
+* ``residual``: the warm start. The policy's magnitude means are added to the model's
+  magnitudes, and its path logits to ``log P`` (product), with the actor's last layer
+  initialised near zero: the first policy is the model's controller (plus exploration
+  noise), and PPO learns corrections. Chosen over behaviour cloning (a second training
+  phase on data the rollouts then leave; the clone is never exactly the model) and over a
+  KL penalty to the prior (a coefficient to tune, and the policy still starts random):
+  the residual starts *at* the model at step 0, costs nothing, and keeps the model's
+  geometry in every joint, which is what lets one policy hold on joints it never saw.
+* ``history``, ``estimate``: what the policy observes (``twin.observation``).
 
 Why PPO may ratio the mixture (or the product)
 ----------------------------------------------
@@ -16,21 +31,19 @@ family that differ only in theta, provided that
 
 * ``P_tree(f|s)`` is the same number in both: ``PPO.collect`` stores the prior's output
   per step in the rollout buffer and ``PPO.update`` reuses the stored tensor instead of
-  calling the prior again (the prior network is frozen anyway);
+  calling the prior again (the prior is frozen anyway); the model's magnitudes of a
+  residual policy likewise;
 * ``alpha`` is the same in both: ``train`` anneals ``PPO.prior_alpha`` only *between*
   rollouts (before ``collect``), so one rollout and its update share one alpha.
 
-The gradient then flows through the ``(1 - alpha) pi_theta`` part only: where the prior
-dominates, the ratio stays near 1 and the clip rarely binds, i.e. the prior's choices teach
-the magnitude heads and the value function while the path head learns from the rest. As
-alpha goes to 0 the behaviour policy becomes ``pi_theta``: what is evaluated at the end is
-the learned policy alone. The product ``softmax(logits + log P_tree)`` is a member of a
-fixed family in theta for a stored ``P_tree`` too, so it ratios the same way; it is not
-annealed (alpha does not enter it).
+The gradient then flows through the ``(1 - alpha) pi_theta`` part only. As alpha goes to 0
+the behaviour policy becomes ``pi_theta``. The product ``softmax(logits + log P_tree)`` is
+a member of a fixed family in theta for a stored ``P_tree`` too, so it ratios the same way;
+it is not annealed (alpha does not enter it).
 
-Alpha starts at the prior's validation accuracy (``prior_alpha_start=None``, METHOD.md:
-"about 70.9 % guided" in the paper) and falls linearly to 0 over ``prior_anneal_fraction``
-of the training steps.
+Alpha starts at the prior network's validation accuracy (``prior_alpha_start=None``; the
+paper's "about 70.9 % guided") and falls linearly to 0 over ``prior_anneal_fraction`` of
+the training steps.
 
 Hyper-parameters (``TWIN_PPO``) are one set for every algorithm, so a comparison changes
 one switch at a time: 8 envs x 128 steps per rollout (1024 samples, about 30 episodes of
@@ -55,13 +68,16 @@ import numpy as np
 from gymnasium import spaces
 
 from agent.ppo import PPO, PRIOR_MODES, PPOConfig, PriorMode
-from agent.prior import PriorNet, PriorReport, train_prior
-from twin.env import OBS_LIMITS, BoltPostureEnv
+from agent.prior import ModelPrior, PriorNet, PriorReport, train_prior
+from twin.actions import action_space
+from twin.observation import OBS_BOUND, ObservationLayout
 from twin.rewards import REWARDS
 from twin.scenario import Scenario
 
 AlgoActionType = Literal["tree", "flat"]
 ALGO_ACTION_TYPES: tuple[str, ...] = ("tree", "flat")
+PriorSource = Literal["network", "model"]
+PRIOR_SOURCES: tuple[str, ...] = ("network", "model")
 #: Prior training set sizes and epochs of the paper (section 5): 4000 / 1000 / 50.
 PAPER_PRIOR_SIZES: tuple[int, int, int] = (4000, 1000, 50)
 
@@ -71,6 +87,9 @@ TWIN_PPO = PPOConfig(
     clip=0.2, ent_coef=0.0, vf_coef=0.5, max_grad_norm=0.5, update_epochs=10,
     minibatch_size=256, target_kl=None, norm_adv=True, anneal_lr=False, hidden=64,
     activation="tanh", normalise_obs=True, reward_scale=1.0, init_log_std=-0.5)
+#: A residual policy starts at the model's controller: exploration noise of std
+#: exp(-2) = 0.14 of full scale (0.08 mm, 0.27 deg) and a gentler step.
+TWIN_RESIDUAL_PPO = dataclasses.replace(TWIN_PPO, init_log_std=-2.0, lr=3e-4)
 
 
 @dataclass(frozen=True)
@@ -81,9 +100,18 @@ class AlgoConfig:
     action_type: AlgoActionType
     """``tree`` (four root-to-leaf paths + magnitude) or ``flat`` (the six primitives)."""
     prior: PriorMode
-    """How the prior network enters the path choice: ``none``, ``mixture`` or ``product``."""
+    """How the prior enters the path choice: ``none``, ``mixture`` or ``product``."""
     reward: str
     """Reward of the twin (``twin.rewards.REWARDS``): ``adaptive``, ``linear``, ..."""
+    prior_source: PriorSource = "network"
+    """Where the prior comes from: ``network`` (trained on the rule's labels, the paper's)
+    or ``model`` (the contact-aware controller, ``agent.prior.ModelPrior``)."""
+    residual: bool = False
+    """Warm start: the policy's magnitudes are a residual on the model prior's."""
+    history: int = 1
+    """Vision frames and moves in the observation (``twin.observation``)."""
+    estimate: bool = True
+    """Whether the observation carries the station's pose estimate."""
     prior_alpha_start: float | None = None
     """Initial mixture weight; None: the prior's validation accuracy."""
     prior_anneal_fraction: float = 0.5
@@ -99,6 +127,12 @@ class AlgoConfig:
             raise ValueError(f"{where}: prior = {self.prior!r}: expected one of {PRIOR_MODES}")
         if self.prior != "none" and self.action_type != "tree":
             raise ValueError(f"{where}: prior = {self.prior!r} needs action_type 'tree'")
+        if self.prior_source not in PRIOR_SOURCES:
+            raise ValueError(f"{where}: prior_source = {self.prior_source!r}: expected one of "
+                             f"{PRIOR_SOURCES}")
+        if self.residual and (self.prior_source != "model" or self.action_type != "tree"):
+            raise ValueError(f"{where}: residual needs prior_source 'model' and tree actions")
+        ObservationLayout(self.history, self.estimate)  # raises for a bad history
         if self.reward not in REWARDS:
             raise ValueError(f"{where}: reward = {self.reward!r}: expected one of "
                              f"{tuple(REWARDS)}")
@@ -117,6 +151,16 @@ class AlgoConfig:
         horizon = self.prior_anneal_fraction * total_steps
         return float(alpha_start * max(0.0, 1.0 - global_step / horizon))
 
+    @property
+    def layout(self) -> ObservationLayout:
+        """What the policy observes."""
+        return ObservationLayout(self.history, self.estimate)
+
+    @property
+    def uses_prior(self) -> bool:
+        """Whether the agent needs a prior (path prior or residual base)."""
+        return self.prior != "none" or self.residual
+
     def to_dict(self) -> dict[str, Any]:
         """Plain nested dict (JSON and ``torch.load(weights_only=True)`` safe)."""
         return dataclasses.asdict(self)
@@ -130,20 +174,29 @@ class AlgoConfig:
             raise ValueError(f"algorithm config {data!r}: {exc}") from None
 
 
-def _algo(name: str, action_type: AlgoActionType, prior: PriorMode, reward: str) -> AlgoConfig:
-    return AlgoConfig(name=name, action_type=action_type, prior=prior, reward=reward)
+def _algo(name: str, action_type: AlgoActionType, prior: PriorMode, reward: str,
+          source: PriorSource = "network", residual: bool = False) -> AlgoConfig:
+    return AlgoConfig(name=name, action_type=action_type, prior=prior, reward=reward,
+                      prior_source=source, residual=residual,
+                      ppo=TWIN_RESIDUAL_PPO if residual else TWIN_PPO)
 
 
-#: The algorithms of the experiments. The first four are the paper's comparison: PPO, PPO
-#: with the tree (and its prior), PPO with the adaptive reward, and both (MAPPO).
+#: The algorithms of the experiments. ``ppo``, ``ppo_tree``, ``ppo_adaptive`` and
+#: ``mappo_paper`` are the paper's comparison (PPO, + tree and prior network, + adaptive
+#: reward, both); ``mappo`` is the model-driven MAPPO: tree, the contact-aware prior as a
+#: product of experts and the residual warm start, adaptive reward.
 ALGORITHMS: dict[str, AlgoConfig] = {a.name: a for a in (
     _algo("ppo", "flat", "none", "linear"),
     _algo("ppo_tree", "tree", "mixture", "linear"),
     _algo("ppo_adaptive", "flat", "none", "adaptive"),
-    _algo("mappo", "tree", "mixture", "adaptive"),
-    # ablations: the tree's action set without its prior, and the product of experts
+    _algo("mappo_paper", "tree", "mixture", "adaptive"),
+    _algo("mappo", "tree", "product", "adaptive", "model", residual=True),
+    # ablations: the tree without a prior, the prior network as a product of experts, the
+    # model prior on the path only (no warm start), the warm start without the path prior
     _algo("mappo_noprior", "tree", "none", "adaptive"),
     _algo("mappo_product", "tree", "product", "adaptive"),
+    _algo("mappo_noresidual", "tree", "product", "adaptive", "model"),
+    _algo("mappo_residual_only", "tree", "none", "adaptive", "model", residual=True),
 )}
 
 
@@ -156,13 +209,15 @@ def get_algorithm(name: str) -> AlgoConfig:
                          ) from None
 
 
-def env_spaces(action_type: str) -> tuple[spaces.Box, spaces.Space[Any]]:
+def env_spaces(action_type: str, layout: ObservationLayout | None = None
+               ) -> tuple[spaces.Box, spaces.Space[Any]]:
     """Observation and action space of ``BoltPostureEnv`` (no plant is built)."""
-    obs = spaces.Box(-OBS_LIMITS, OBS_LIMITS, dtype=np.float32)
-    return obs, BoltPostureEnv._make_action_space(action_type)
+    size = (layout or ObservationLayout()).size
+    obs = spaces.Box(-OBS_BOUND, OBS_BOUND, (size,), dtype=np.float32)
+    return obs, action_space(action_type)
 
 
-def make_agent(algo: AlgoConfig, scenario: Scenario, seed: int, *,
+def make_agent(algo: AlgoConfig, scenarios: Scenario | list[Scenario], seed: int, *,
                prior: tuple[PriorNet, PriorReport] | None = None,
                prior_sizes: tuple[int, int, int] = PAPER_PRIOR_SIZES,
                observation_space: spaces.Space[Any] | None = None,
@@ -170,31 +225,38 @@ def make_agent(algo: AlgoConfig, scenario: Scenario, seed: int, *,
                ) -> tuple[PPO, PriorReport | None]:
     """The PPO agent of ``algo``, seeded with ``seed``, wired with its prior.
 
-    Algorithms with a prior get one trained here on ``scenario`` (``train_prior`` with
-    ``prior_sizes`` = (train samples, validation samples, epochs), same seed, one thread)
-    unless ``prior`` passes a trained one (a resumed run loads its ``prior.pt``).
-    ``PPO.prior`` is then the ``PriorNet``. Spaces default to ``BoltPostureEnv``'s.
+    ``prior_source="network"``: a prior network is trained here on ``scenarios``
+    (``train_prior`` with ``prior_sizes`` = (train samples, validation samples, epochs),
+    same seed, one thread) unless ``prior`` passes a trained one (a resumed run loads its
+    ``prior.pt``). ``"model"``: ``ModelPrior`` on the algorithm's observation layout.
+    Spaces default to ``BoltPostureEnv``'s.
     """
-    default_obs, default_act = env_spaces(algo.action_type)
+    default_obs, default_act = env_spaces(algo.action_type, algo.layout)
     obs_space = observation_space or default_obs
     act_space = action_space or default_act
     report: PriorReport | None = None
-    net: PriorNet | None = None
-    if algo.prior != "none":
+    prior_fn: Any = None
+    alpha = 0.0
+    if algo.uses_prior and algo.prior_source == "model":
+        prior_fn = ModelPrior(algo.layout)
+        alpha = 1.0 if algo.prior_alpha_start is None else algo.prior_alpha_start
+    elif algo.uses_prior:
         if prior is None:
             n_train, n_val, epochs = prior_sizes
-            net, report = train_prior(scenario, seed, n_train=n_train, n_val=n_val,
+            net, report = train_prior(scenarios, seed, n_train=n_train, n_val=n_val,
                                       epochs=epochs)
         else:
             net, report = prior
-    alpha = 0.0
-    if algo.prior == "mixture" and report is not None:
-        alpha = (report.val_accuracy if algo.prior_alpha_start is None
-                 else algo.prior_alpha_start)
+        prior_fn = net
+        if report is not None:
+            alpha = (report.val_accuracy if algo.prior_alpha_start is None
+                     else algo.prior_alpha_start)
+    if algo.prior != "mixture":
+        alpha = 0.0
     config = dataclasses.replace(algo.ppo, seed=seed, prior_mode=algo.prior,
-                                 prior_alpha=float(alpha))
-    return PPO(config, obs_space, act_space, prior=net), report
+                                 prior_alpha=float(alpha), residual=algo.residual)
+    return PPO(config, obs_space, act_space, prior=prior_fn), report
 
 
-__all__ = ["ALGORITHMS", "PAPER_PRIOR_SIZES", "TWIN_PPO", "AlgoConfig", "env_spaces",
-           "get_algorithm", "make_agent"]
+__all__ = ["ALGORITHMS", "PAPER_PRIOR_SIZES", "TWIN_PPO", "TWIN_RESIDUAL_PPO", "AlgoConfig",
+           "env_spaces", "get_algorithm", "make_agent"]

@@ -6,13 +6,15 @@ Two action kinds, named after the environment's action spaces (``twin.env``):
   state-independent log-std; actions are sampled unbounded and clipped only on their way to
   the environment (``ActionSpec.to_env``), the log-prob is that of the unclipped sample
   (as CleanRL's ``ppo_continuous_action.py``).
-* ``tree``: one root-to-leaf path ``f`` of the probabilistic tree plus a signed magnitude.
-  Categorical over the paths and a Gaussian magnitude *per path* (``TreeDistribution``).
+* ``tree``: one tree action ``f`` (a leaf under each root of the probabilistic tree) plus
+  one signed magnitude per root. Categorical over the ``P`` actions and an ``R``-dimensional
+  diagonal Gaussian magnitude *per action* (``TreeDistribution``).
 
-The categorical part can be combined with the prior network's path probabilities in two
-ways (METHOD.md, "Using the prior in PPO"), chosen by arguments: a product of experts
-(``log_prior`` added to the logits) or a mixture with weight ``prior_alpha``
-(``path_log_probs``). The agent package never imports FMI code.
+The categorical part can be combined with a prior's path probabilities in two ways,
+chosen by arguments: a product of experts (``log_prior`` added to the logits) or a mixture
+with weight ``prior_alpha`` (``path_log_probs``); a prior's magnitudes can be the base the
+actor's means are added to (``prior_mean``: a residual policy). The agent package never
+imports FMI code.
 """
 
 from __future__ import annotations
@@ -64,9 +66,9 @@ class TreeAction(NamedTuple):
     """A batch of tree actions."""
 
     path: Tensor
-    """int64 [B]: index of the root-to-leaf path."""
+    """int64 [B]: index of the tree action."""
     magnitude: Tensor
-    """float32 [B, 1]: signed magnitude (unclipped sample)."""
+    """float32 [B, R]: signed magnitudes, one per root (unclipped sample)."""
 
 
 Action = Tensor | TreeAction
@@ -145,18 +147,22 @@ def _check_prior_shape(name: str, prior: Tensor, logits: Tensor) -> None:
 
 
 class TreeDistribution:
-    """Hybrid distribution of a tree action: path f ~ Cat(pi), magnitude ~ N(mu_f, std_f).
+    """Hybrid distribution of a tree action: f ~ Cat(pi), magnitude ~ N(mu_f, diag std_f^2).
 
-    ``logits``, ``mean`` float32 [B, P]; ``log_std`` float32 [P] (state-independent, one per
-    path). The prior arguments are those of ``path_log_probs``.
+    ``logits`` float32 [B, P]; ``mean`` float32 [B, P, R]; ``log_std`` float32 [P, R]
+    (state-independent, one per action and root). The prior arguments are those of
+    ``path_log_probs``.
 
-    * joint log-prob: ``log pi(f|s) + log N(m | mu_f(s), std_f)``;
-    * entropy: ``H(Cat(pi)) + sum_f pi(f|s) H(N(mu_f, std_f))`` (the exact joint entropy).
+    * joint log-prob: ``log pi(f|s) + sum_r log N(m_r | mu_fr(s), std_fr)``;
+    * entropy: ``H(Cat(pi)) + sum_f pi(f|s) sum_r H(N(mu_fr, std_fr))`` (exact).
     """
 
     def __init__(self, logits: Tensor, mean: Tensor, log_std: Tensor,
                  log_prior: Tensor | None = None, prior_probs: Tensor | None = None,
                  prior_alpha: float = 0.0) -> None:
+        if mean.ndim != 3 or mean.shape[:2] != logits.shape:
+            raise ValueError(f"TreeDistribution: mean shape {tuple(mean.shape)}: expected "
+                             f"(batch, paths, roots) with (batch, paths) = {tuple(logits.shape)}")
         self.log_p = path_log_probs(logits, log_prior, prior_probs, prior_alpha)
         self.mean = mean
         self.log_std = log_std.expand_as(mean)
@@ -166,30 +172,33 @@ class TreeDistribution:
         """float32 [B, P]: path probabilities of the behaviour policy."""
         return torch.exp(self.log_p)
 
+    def _of(self, x: Tensor, path: Tensor) -> Tensor:
+        """Rows of ``x`` [B, P, R] at ``path`` int64 [B] -> [B, R]."""
+        return x.gather(1, path.view(-1, 1, 1).expand(-1, 1, x.shape[2])).squeeze(1)
+
     def sample(self, generator: torch.Generator | None = None) -> TreeAction:
-        path = torch.multinomial(self.probs, 1, generator=generator)  # int64 [B, 1]
-        mean = self.mean.gather(1, path)
-        std = torch.exp(self.log_std.gather(1, path))
+        path = torch.multinomial(self.probs, 1, generator=generator).squeeze(1)  # int64 [B]
+        mean = self._of(self.mean, path)
+        std = torch.exp(self._of(self.log_std, path))
         noise = torch.randn(mean.shape, generator=generator, dtype=mean.dtype)
-        return TreeAction(path.squeeze(1), mean + std * noise)
+        return TreeAction(path, mean + std * noise)
 
     def mode(self) -> TreeAction:
-        """Most probable path and its mean magnitude (deterministic action)."""
-        path = self.log_p.argmax(-1, keepdim=True)
-        return TreeAction(path.squeeze(1), self.mean.gather(1, path))
+        """Most probable path and its mean magnitudes (deterministic action)."""
+        path = self.log_p.argmax(-1)
+        return TreeAction(path, self._of(self.mean, path))
 
     def log_prob(self, action: TreeAction) -> Tensor:
         """float32 [B]."""
-        path = action.path.unsqueeze(1)
-        log_mag = normal_log_prob(action.magnitude, self.mean.gather(1, path),
-                                  self.log_std.gather(1, path))
-        return self.log_p.gather(1, path).squeeze(1) + log_mag.squeeze(1)
+        log_mag = normal_log_prob(action.magnitude, self._of(self.mean, action.path),
+                                  self._of(self.log_std, action.path)).sum(-1)
+        return self.log_p.gather(1, action.path.unsqueeze(1)).squeeze(1) + log_mag
 
     def entropy(self) -> Tensor:
         """float32 [B]."""
         p = self.probs
         h_cat = -(p * self.log_p).sum(-1)
-        return h_cat + (p * (_NORMAL_ENTROPY_0 + self.log_std)).sum(-1)
+        return h_cat + (p * (_NORMAL_ENTROPY_0 + self.log_std).sum(-1)).sum(-1)
 
 
 Distribution = DiagGaussian | TreeDistribution
@@ -201,32 +210,38 @@ class ActionSpec:
     """What the agent needs to know of an environment's action space."""
 
     kind: ActionKind
-    """``box`` (continuous vector) or ``tree`` (path + magnitude)."""
+    """``box`` (continuous vector) or ``tree`` (path + magnitudes)."""
     dim: int
-    """``box``: size of the action vector; ``tree``: number of paths."""
+    """``box``: size of the action vector; ``tree``: number of tree actions P."""
     low: tuple[float, ...]
-    """Lower clip bounds of the sent action (``tree``: of the magnitude, length 1)."""
+    """Lower clip bounds of the sent action (``tree``: of the magnitudes, length R)."""
     high: tuple[float, ...]
     """Upper clip bounds, as ``low``."""
 
+    @property
+    def mag_dim(self) -> int:
+        """``tree``: magnitudes per action R (one per root); ``box``: the vector size."""
+        return len(self.low)
+
     @classmethod
     def from_space(cls, space: spaces.Space[Any]) -> ActionSpec:
-        """``Box(D,)`` -> box; ``Dict(path=Discrete(P), magnitude=Box(1,))`` -> tree."""
+        """``Box(D,)`` -> box; ``Dict(path=Discrete(P), magnitude=Box(R,))`` -> tree."""
         if isinstance(space, spaces.Box) and len(space.shape) == 1:
             return cls("box", int(space.shape[0]), tuple(map(float, space.low)),
                        tuple(map(float, space.high)))
         if (isinstance(space, spaces.Dict) and set(space.spaces) == {"path", "magnitude"}
                 and isinstance(space["path"], spaces.Discrete)
                 and isinstance(space["magnitude"], spaces.Box)
-                and space["magnitude"].shape == (1,)):
+                and len(space["magnitude"].shape) == 1):
             mag = space["magnitude"]
-            return cls("tree", int(space["path"].n), (float(mag.low[0]),), (float(mag.high[0]),))
+            return cls("tree", int(space["path"].n), tuple(map(float, mag.low)),
+                       tuple(map(float, mag.high)))
         raise ValueError(f"action space {space}: expected Box(D,) or "
-                         "Dict(path=Discrete(P), magnitude=Box(1,))")
+                         "Dict(path=Discrete(P), magnitude=Box(R,))")
 
     def to_env(self, action: Action) -> np.ndarray | dict[str, np.ndarray]:
         """Batched env action, clipped to the bounds: float32 [B, D] or for ``tree``
-        ``{"path": int64 [B], "magnitude": float32 [B, 1]}`` (a vector env's Dict batch)."""
+        ``{"path": int64 [B], "magnitude": float32 [B, R]}`` (a vector env's Dict batch)."""
         low, high = np.asarray(self.low, np.float32), np.asarray(self.high, np.float32)
         if isinstance(action, TreeAction):
             return {"path": action.path.numpy().astype(np.int64),
@@ -273,21 +288,24 @@ class ActorCritic(nn.Module):
     stores ``x`` in its buffer so the update sees exactly what the rollout saw.
 
     ``action_kind="box"``: actor outputs the mean [B, action_dim]; ``"tree"``: actor
-    outputs ``action_dim`` path logits and ``action_dim`` magnitude means (one per path).
+    outputs ``action_dim`` path logits and ``action_dim * mag_dim`` magnitude means (one
+    set per tree action).
     """
 
     def __init__(self, obs_dim: int, action_kind: ActionKind, action_dim: int, hidden: int = 64,
                  activation: Activation = "tanh", normalise_obs: bool = True,
-                 init_log_std: float = 0.0) -> None:
+                 init_log_std: float = 0.0, mag_dim: int = 1) -> None:
         super().__init__()
         if action_kind not in ACTION_KINDS:
             raise ValueError(f"action_kind = {action_kind!r}: expected one of {ACTION_KINDS}")
         self.action_kind = action_kind
         self.action_dim = action_dim
-        out = action_dim if action_kind == "box" else 2 * action_dim
+        self.mag_dim = mag_dim
+        out = action_dim if action_kind == "box" else action_dim * (1 + mag_dim)
         self.actor = mlp(obs_dim, hidden, out, activation, out_gain=0.01)
         self.critic = mlp(obs_dim, hidden, 1, activation, out_gain=1.0)
-        self.log_std = nn.Parameter(torch.full((action_dim,), float(init_log_std)))
+        shape = (action_dim,) if action_kind == "box" else (action_dim, mag_dim)
+        self.log_std = nn.Parameter(torch.full(shape, float(init_log_std)))
         self.obs_norm: RunningNorm | None = RunningNorm(obs_dim) if normalise_obs else None
 
     def normalise(self, obs: Tensor) -> Tensor:
@@ -304,17 +322,22 @@ class ActorCritic(nn.Module):
         return self.critic(x).squeeze(-1)
 
     def distribution(self, x: Tensor, log_prior: Tensor | None = None,
-                     prior_probs: Tensor | None = None, prior_alpha: float = 0.0
-                     ) -> Distribution:
+                     prior_probs: Tensor | None = None, prior_alpha: float = 0.0,
+                     prior_mean: Tensor | None = None) -> Distribution:
         """pi(.|s) of normalised observations float32 [B, obs_dim].
 
-        The prior arguments (tree only) are those of ``path_log_probs``.
+        The path prior arguments (tree only) are those of ``path_log_probs``;
+        ``prior_mean`` (tree: float32 [B, P, R]; box: [B, D]) is added to the actor's
+        means (a residual on a prior's action).
         """
         out = self.actor(x)
         if self.action_kind == "box":
             if log_prior is not None or prior_probs is not None:
                 raise ValueError("a path prior needs action_kind='tree'")
-            return DiagGaussian(out, self.log_std)
+            return DiagGaussian(out if prior_mean is None else out + prior_mean, self.log_std)
         p = self.action_dim
-        return TreeDistribution(out[:, :p], out[:, p:], self.log_std, log_prior, prior_probs,
+        mean = out[:, p:].reshape(-1, p, self.mag_dim)
+        if prior_mean is not None:
+            mean = mean + prior_mean
+        return TreeDistribution(out[:, :p], mean, self.log_std, log_prior, prior_probs,
                                 prior_alpha)

@@ -1,16 +1,18 @@
-"""Policies for batch evaluation: ``random``, ``rule`` or a trained run folder.
+"""Policies for batch evaluation: ``random``, ``rule``, ``geometric`` or a trained run.
 
 ``load_policy(spec)`` turns the ``--policy`` value of ``bolttwin evaluate`` into a
 ``Policy``:
 
-* ``random``: uniform ``tree`` actions (path uniform in 0..3, magnitude uniform in
+* ``random``: uniform ``tree`` actions (path uniform in 0..3, magnitudes uniform in
   [-1, 1]) from an RNG seeded per episode, so an episode is the same on any worker;
-* ``rule``: the prior-knowledge rule with proportional moves (``twin.policies.rule_action``);
+* ``rule``: the paper's prior-knowledge rule per root (``twin.controllers.rule_action``);
+* ``geometric``: the contact-aware controller (``twin.controllers.geometric_action``);
 * anything else: a training run folder (``model.pt`` + ``config.json``) loaded through
   ``agent.train.load_trained_policy(run_dir)``, imported only when needed.
 
-The evaluator calls ``reset(seed=..., scenario=...)`` before every episode, then
-``act(obs)`` with the 4-vector observation of ``twin.env`` each step. A missing or corrupt
+The evaluator builds each policy's environment with its ``action_type`` and observation
+``layout``, calls ``reset(seed=..., scenario=...)`` before every episode, then ``act(obs)``
+each step. A missing or corrupt
 run folder is a ``PolicyError`` that names the folder, the file and what was expected.
 """
 
@@ -23,15 +25,16 @@ from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 
-from twin.env import ACTION_TYPES, TREE_PATHS
-from twin.policies import rule_action
+from twin.actions import ACTION_TYPES, TREE_ACTIONS
+from twin.controllers import CONTROLLERS, control
+from twin.observation import ObservationLayout
 from twin.scenario import Scenario
 
 #: Files a training run folder holds (written by ``agent.train``).
 RUN_FILES = ("model.pt", "config.json")
 #: Mixed into the random policy's seed so its stream differs from the env's own.
 RANDOM_POLICY_SALT = 0x5EED
-BUILTIN_POLICIES = ("random", "rule")
+BUILTIN_POLICIES = ("random", *CONTROLLERS)
 
 
 class PolicyError(ValueError):
@@ -45,7 +48,9 @@ class Policy(Protocol):
     name: str
     """Label in the results (``policy`` column)."""
     action_type: str
-    """The env's action space: one of ``twin.env.ACTION_TYPES``."""
+    """The env's action space: one of ``twin.actions.ACTION_TYPES``."""
+    layout: ObservationLayout
+    """The env's observation layout."""
 
     def reset(self, *, seed: int, scenario: Scenario) -> None:
         """Start an episode of ``scenario`` whose env is reset with ``seed``."""
@@ -59,6 +64,7 @@ class RandomPolicy:
 
     name = "random"
     action_type = "tree"
+    layout = ObservationLayout()
 
     def __init__(self) -> None:
         self._rng = np.random.default_rng(0)
@@ -67,27 +73,27 @@ class RandomPolicy:
         self._rng = np.random.default_rng([seed, RANDOM_POLICY_SALT])
 
     def act(self, obs: np.ndarray) -> dict[str, Any]:
-        path = int(self._rng.integers(len(TREE_PATHS)))
-        magnitude = np.array([self._rng.uniform(-1.0, 1.0)], dtype=np.float32)
+        path = int(self._rng.integers(len(TREE_ACTIONS)))
+        magnitude = self._rng.uniform(-1.0, 1.0, size=2).astype(np.float32)
         return {"path": path, "magnitude": magnitude}
 
 
-class RulePolicy:
-    """The prior-knowledge rule of ``twin.policies`` (needs the episode's scenario)."""
+class ControllerPolicy:
+    """A scripted controller of ``twin.controllers`` (acts on the observation alone)."""
 
-    name = "rule"
     action_type = "tree"
+    layout = ObservationLayout()
 
-    def __init__(self) -> None:
-        self._scenario: Scenario | None = None
+    def __init__(self, name: str) -> None:
+        if name not in CONTROLLERS:
+            raise PolicyError(f"controller {name!r}: expected one of {tuple(CONTROLLERS)}")
+        self.name = name
 
     def reset(self, *, seed: int, scenario: Scenario) -> None:
-        self._scenario = scenario
+        pass
 
     def act(self, obs: np.ndarray) -> dict[str, Any]:
-        if self._scenario is None:
-            raise RuntimeError("RulePolicy.act called before reset")
-        return rule_action(obs, self._scenario)
+        return control(self.name, obs, self.layout)
 
 
 class TrainedPolicy:
@@ -97,6 +103,7 @@ class TrainedPolicy:
         self.run_dir = run_dir
         self.name = run_dir.name
         self.action_type = str(inner.action_type)
+        self.layout: ObservationLayout = inner.layout
         self._inner = inner
 
     def reset(self, *, seed: int, scenario: Scenario) -> None:
@@ -139,7 +146,8 @@ def load_trained_policy(run_dir: Path) -> TrainedPolicy:
                           f"({type(err).__name__}: {err}); expected model.pt and config.json "
                           "as written by agent.train") from None
     action_type = getattr(inner, "action_type", None)
-    if action_type not in ACTION_TYPES or not callable(getattr(inner, "act", None)):
+    if (action_type not in ACTION_TYPES or not callable(getattr(inner, "act", None))
+            or not isinstance(getattr(inner, "layout", None), ObservationLayout)):
         raise PolicyError(f"{run_dir}: the loaded policy has action_type = {action_type!r} "
                           f"and act = {getattr(inner, 'act', None)!r}; expected one of "
                           f"{ACTION_TYPES} and an act(obs) method")
@@ -150,8 +158,8 @@ def load_policy(spec: str) -> Policy:
     """``random``, ``rule`` or a training run folder -> a ``Policy``."""
     if spec == "random":
         return RandomPolicy()
-    if spec == "rule":
-        return RulePolicy()
+    if spec in CONTROLLERS:
+        return ControllerPolicy(spec)
     run_dir = Path(spec)
     _check_run_folder(run_dir, spec)
     return load_trained_policy(run_dir)
@@ -168,10 +176,10 @@ def policy_fingerprint(spec: str) -> str:
 
 __all__ = [
     "BUILTIN_POLICIES",
+    "ControllerPolicy",
     "Policy",
     "PolicyError",
     "RandomPolicy",
-    "RulePolicy",
     "TrainedPolicy",
     "load_policy",
     "load_trained_policy",

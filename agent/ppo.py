@@ -18,7 +18,7 @@ from __future__ import annotations
 import time
 from collections.abc import Callable
 from dataclasses import asdict, dataclass
-from typing import Any, Literal
+from typing import Any, Literal, NamedTuple
 
 import gymnasium as gym
 import numpy as np
@@ -32,8 +32,21 @@ from agent.networks import ActionSpec, Activation, ActorCritic, Distribution
 
 PriorMode = Literal["none", "product", "mixture"]
 PRIOR_MODES: tuple[str, ...] = ("none", "product", "mixture")
-#: Path prior: raw observations float32 [B, obs_dim] -> path probabilities float32 [B, P].
-PriorFn = Callable[[Tensor], Tensor]
+
+
+class Advice(NamedTuple):
+    """What a prior says of a batch of raw observations."""
+
+    probs: Tensor | None
+    """float32 [B, P]: path probabilities (tree), or None."""
+    mean: Tensor | None
+    """The prior's own action: float32 [B, P, R] magnitudes per tree action, or [B, D]
+    for box actions; a residual policy adds its means to it. None if it has none."""
+
+
+#: A prior: raw observations float32 [B, obs_dim] -> path probabilities float32 [B, P]
+#: (the paper's prior network), or -> ``Advice`` (the model-driven prior).
+PriorFn = Callable[[Tensor], "Tensor | Advice"]
 Callback = Callable[[dict[str, float]], bool | None]
 
 
@@ -121,6 +134,9 @@ class PPOConfig:
     prior_alpha: float = 0.0
     """Initial mixture weight alpha (``mixture``). ``PPO.prior_alpha`` may be annealed, but
     only between iterations (e.g. in ``train``'s callback): collect and update must share it."""
+    residual: bool = False
+    """The policy's means are added to the prior's own action (``Advice.mean``): with the
+    actor's last layer initialised near zero the first policy *is* the prior's."""
 
     def __post_init__(self) -> None:
         for name in ("num_envs", "num_steps", "total_steps", "update_epochs", "hidden"):
@@ -176,20 +192,20 @@ class PPO:
         self.config = config
         self.spec = ActionSpec.from_space(action_space)
         self.obs_dim = int(observation_space.shape[0])
-        if config.prior_mode != "none":
-            if self.spec.kind != "tree":
-                raise ValueError(f"PPOConfig.prior_mode = {config.prior_mode!r} needs tree "
-                                 f"actions, got {action_space}")
-            if prior is None:
-                raise ValueError(f"PPOConfig.prior_mode = {config.prior_mode!r} needs a prior")
-        self.prior = prior if config.prior_mode != "none" else None
+        if config.prior_mode != "none" and self.spec.kind != "tree":
+            raise ValueError(f"PPOConfig.prior_mode = {config.prior_mode!r} needs tree "
+                             f"actions, got {action_space}")
+        if (config.prior_mode != "none" or config.residual) and prior is None:
+            raise ValueError(f"PPOConfig.prior_mode = {config.prior_mode!r}, residual = "
+                             f"{config.residual}: needs a prior")
+        self.prior = prior if config.prior_mode != "none" or config.residual else None
         self.prior_alpha = config.prior_alpha
         # own RNG streams: the network init and sampling never touch global torch state
         with torch.random.fork_rng(devices=[]):
             torch.manual_seed(config.seed)
             self.model = ActorCritic(self.obs_dim, self.spec.kind, self.spec.dim, config.hidden,
                                      config.activation, config.normalise_obs,
-                                     config.init_log_std)
+                                     config.init_log_std, self.spec.mag_dim)
         self.optimizer = torch.optim.Adam(self.model.parameters(), lr=config.lr, eps=1e-5)
         self.generator = torch.Generator().manual_seed(config.seed)
         self.global_step = 0
@@ -199,27 +215,39 @@ class PPO:
         self._ep_length = np.zeros(config.num_envs, dtype=np.int64)
 
     # ------------------------------------------------------------------ policy
-    def _distribution(self, x: Tensor, prior_probs: Tensor | None) -> Distribution:
+    def _distribution(self, x: Tensor, advice: Advice) -> Distribution:
         mode = self.config.prior_mode
+        mean = advice.mean if self.config.residual else None
+        if self.config.residual and mean is None:
+            raise ValueError("residual policy: the prior gave no action to add to")
         if mode == "product":
-            if prior_probs is None:
+            if advice.probs is None:
                 raise ValueError("prior_mode 'product' needs prior probabilities")
-            return self.model.distribution(x, log_prior=torch.log(prior_probs.clamp_min(1e-8)))
+            return self.model.distribution(x, log_prior=torch.log(advice.probs.clamp_min(1e-8)),
+                                           prior_mean=mean)
         if mode == "mixture":
-            return self.model.distribution(x, prior_probs=prior_probs,
-                                           prior_alpha=self.prior_alpha)
-        return self.model.distribution(x)
+            return self.model.distribution(x, prior_probs=advice.probs,
+                                           prior_alpha=self.prior_alpha, prior_mean=mean)
+        return self.model.distribution(x, prior_mean=mean)
 
-    def _prior_probs(self, obs: Tensor) -> Tensor | None:
-        return None if self.prior is None else self.prior(obs).detach().float()
+    def _advice(self, obs: Tensor) -> Advice:
+        """The prior's advice on raw observations (all None without a prior)."""
+        if self.prior is None:
+            return Advice(None, None)
+        out = self.prior(obs)
+        if not isinstance(out, Advice):
+            out = Advice(out, None)
+        probs = None if out.probs is None else out.probs.detach().float()
+        mean = None if out.mean is None else out.mean.detach().float()
+        return Advice(probs, mean)
 
     def act(self, obs: np.ndarray, deterministic: bool = True
             ) -> np.ndarray | dict[str, Any]:
         """Env action for raw observation(s) float32 [obs_dim] or [B, obs_dim] (evaluation).
 
-        Deterministic: the Gaussian mean / the most probable path and its mean magnitude.
+        Deterministic: the Gaussian mean / the most probable path and its mean magnitudes.
         Batched input gives a batched action (float32 [B, D] or the Dict batch); a single
-        observation gives ``float32 [D]`` or ``{"path": int, "magnitude": float32 [1]}``.
+        observation gives ``float32 [D]`` or ``{"path": int, "magnitude": float32 [R]}``.
         """
         obs_t = torch.as_tensor(np.asarray(obs, dtype=np.float32))
         single = obs_t.ndim == 1
@@ -228,7 +256,7 @@ class PPO:
                              f"({self.obs_dim},) or (B, {self.obs_dim})")
         obs_t = obs_t.reshape(-1, self.obs_dim)
         with torch.no_grad():
-            dist = self._distribution(self.model.normalise(obs_t), self._prior_probs(obs_t))
+            dist = self._distribution(self.model.normalise(obs_t), self._advice(obs_t))
             action = dist.mode() if deterministic else dist.sample(self.generator)
         env_action = self.spec.to_env(action)
         if not single:
@@ -240,8 +268,9 @@ class PPO:
     # ------------------------------------------------------------------ rollout
     def make_buffer(self) -> RolloutBuffer:
         """An empty buffer sized by the config."""
-        return RolloutBuffer(self.config.num_steps, self.config.num_envs, self.obs_dim,
-                             self.spec, store_prior=self.prior is not None)
+        cfg = self.config
+        return RolloutBuffer(cfg.num_steps, cfg.num_envs, self.obs_dim, self.spec,
+                             store_prior=cfg.prior_mode != "none", store_prior_mean=cfg.residual)
 
     def collect(self, envs: gym.vector.VectorEnv, buffer: RolloutBuffer) -> dict[str, float]:
         """Fill ``buffer`` with ``num_steps`` vector steps; returns ``rollout/`` metrics.
@@ -271,8 +300,8 @@ class PPO:
             with torch.no_grad():
                 self.model.update_obs_stats(obs_t)
                 x = self.model.normalise(obs_t)
-                prior_probs = self._prior_probs(obs_t)
-                dist = self._distribution(x, prior_probs)
+                advice = self._advice(obs_t)
+                dist = self._distribution(x, advice)
                 action = dist.sample(self.generator)
                 logp = dist.log_prob(action)
                 value = self.model.value(x)
@@ -287,7 +316,8 @@ class PPO:
             buffer.store(t, x, action, logp, torch.as_tensor(reward * scale, dtype=torch.float32),
                          value, torch.as_tensor(terminated, dtype=torch.float32),
                          torch.as_tensor(truncated, dtype=torch.float32), final_value,
-                         prior_probs)
+                         advice.probs if self.config.prior_mode != "none" else None,
+                         advice.mean if self.config.residual else None)
             self._track_episodes(reward, terminated, truncated, infos, ep_returns, ep_lengths,
                                  successes)
         with torch.no_grad():
@@ -343,7 +373,7 @@ class PPO:
         for _ in range(cfg.update_epochs):
             for idx in minibatch_indices(n, cfg.minibatch_size, self.generator):
                 mb = batch.take(idx)
-                dist = self._distribution(mb.obs, mb.prior_probs)
+                dist = self._distribution(mb.obs, Advice(mb.prior_probs, mb.prior_mean))
                 logp = dist.log_prob(mb.actions)
                 entropy = dist.entropy().mean()
                 v = self.model.value(mb.obs)
@@ -442,5 +472,5 @@ def lr_at(config: PPOConfig, global_step: int) -> float:
     return config.lr * max(0.0, 1.0 - global_step / config.total_steps)
 
 
-__all__ = ["PPO", "PPOConfig", "approx_kl", "check_same_step_autoreset", "clipped_surrogate",
-           "explained_variance", "lr_at", "value_loss"]
+__all__ = ["PPO", "Advice", "PPOConfig", "approx_kl", "check_same_step_autoreset",
+           "clipped_surrogate", "explained_variance", "lr_at", "value_loss"]

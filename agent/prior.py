@@ -1,12 +1,15 @@
-"""Prior network of the probabilistic tree: measured state -> probability of each path.
+"""Priors of the probabilistic tree: the paper's prior network, and the model-driven prior.
 
-Paper 4.1.2 and section 5: a 3-layer fully connected network (ReLU, ReLU, softmax) maps
-the state ``(theta_yz, theta_xz, S_y, S_x)`` to the probabilities of the four tree paths
-(``twin.env.TREE_PATHS``), trained with cross-entropy on 4000 samples labelled by the
+**Prior network** (paper 4.1.2 and section 5): a 3-layer fully connected network (ReLU,
+ReLU, softmax) maps the measured state to the probabilities of the four tree actions
+(``twin.actions.TREE_ACTIONS``), trained with cross-entropy on 4000 samples labelled by the
 prior-knowledge rule (19), validated on 1000 (the paper reports 70.9 % after 50 epochs).
+Its input is the scale-free pose at the head of the observation (``theta_xz, theta_yz`` /
+max tilt, ``s_x, s_y`` / clearance: the estimate, or the newest frame), so one network
+serves every joint.
 
-Labels come from the scripted rule ``twin.policies.rule_action`` (rotate about the axis of
-the larger tilt while a tilt exceeds half the tolerance, else translate the larger offset).
+Labels come from the scripted rule ``twin.controllers.rule_action`` (per root: rotate while
+that tilt exceeds half the tolerance, else translate that offset).
 
 What the accuracy means here: with ``label_source="measured"`` (the default) the label is
 the rule on the very measurement the network sees, a deterministic function of its input,
@@ -35,14 +38,18 @@ from torch import nn
 from torch.nn import functional as F
 
 from agent.checkpoint import read_checkpoint
-from twin.env import OBS_LIMITS, TREE_PATHS
-from twin.policies import rule_action
+from agent.ppo import Advice
+from twin.actions import TREE_ACTIONS
+from twin.controllers import geometric_action, geometric_magnitudes, rule_action
+from twin.env import joint_context
+from twin.kinematics import Pose
+from twin.observation import ObservationLayout
 from twin.scenario import FEASIBILITY_MARGIN_MM, Scenario, load_default_scenario
 
 LabelSource = Literal["measured", "true"]
 LABEL_SOURCES: tuple[str, ...] = ("measured", "true")
 N_FEATURES = 4
-N_PATHS = len(TREE_PATHS)
+N_PATHS = len(TREE_ACTIONS)
 #: Share of training states drawn mid-correction (the rest are initial poses).
 MID_CORRECTION_SHARE = 0.5
 #: Mid-correction errors are the initial ones times 10**U(-SHRINK_DECADES, 0).
@@ -52,18 +59,17 @@ CHECKPOINT_VERSION = 1
 
 
 def prior_scales(scenario: Scenario) -> np.ndarray:
-    """Input scales, float32 [4] in observation order: the clearance's max tilt (deg) for
-    both angles, the radial clearance (mm) for both offsets, so inputs are O(1)."""
-    geo = scenario.geometry()
-    t, c = geo.max_tilt_deg, geo.radial_clearance_mm
-    return np.array([t, t, c, c], dtype=np.float32)
+    """Scale-free units of a pose, float32 [4] in pose order: the clearance's max tilt (deg)
+    for both angles, the radial clearance (mm) for both offsets (as the observation)."""
+    return joint_context(scenario).pose_scales().astype(np.float32)
 
 
 class PriorNet(nn.Module):
-    """Measured state (float [B, 4], observation order) -> path probabilities [B, 4].
+    """Scale-free measured pose (float [B, 4], pose order) -> path probabilities [B, 4].
 
     ``Linear-ReLU-Linear-ReLU-Linear-softmax``; inputs are divided by ``scales`` (a buffer,
-    so it travels with the ``state_dict``).
+    so it travels with the ``state_dict``; ones for scale-free inputs). Called with a whole
+    observation batch [B, obs_dim] it reads the pose at its head (``forward``).
     """
 
     def __init__(self, scales: Sequence[float] | np.ndarray | torch.Tensor,
@@ -74,7 +80,7 @@ class PriorNet(nn.Module):
         s = torch.as_tensor(np.asarray(scales, dtype=np.float32)).reshape(-1)
         if s.numel() != N_FEATURES or not bool(torch.all(torch.isfinite(s) & (s > 0))):
             raise ValueError(f"scales = {s.tolist()}: expected {N_FEATURES} positive finite "
-                             "values (theta_yz, theta_xz, s_y, s_x)")
+                             "values (theta_xz, theta_yz, s_x, s_y)")
         self.hidden = hidden
         self.register_buffer("scales", s.clone())
         self.layers = nn.Sequential(
@@ -87,15 +93,19 @@ class PriorNet(nn.Module):
         return self.layers(obs / self.scales)
 
     def forward(self, obs: torch.Tensor) -> torch.Tensor:
-        """Path probabilities [B, 4] (rows sum to 1) of a state batch [B, 4]."""
-        return torch.softmax(self.logits(obs), dim=-1)
+        """Path probabilities [B, 4] (rows sum to 1) of a state batch [B, 4], or of an
+        observation batch [B, obs_dim] (its first four values: the scale-free pose)."""
+        return torch.softmax(self.logits(obs[..., :N_FEATURES]), dim=-1)
 
 
 # --- data --------------------------------------------------------------------------------
 
 def rule_paths(states: np.ndarray, scenario: Scenario) -> np.ndarray:
-    """Path the prior-knowledge rule picks for each state (float [n, 4]) -> int64 [n]."""
-    return np.array([rule_action(s, scenario)["path"] for s in states], dtype=np.int64)
+    """Tree action the rule picks for each pose (float [n, 4], pose order, deg/mm) ->
+    int64 [n]."""
+    ctx = joint_context(scenario)
+    return np.array([rule_action(Pose(*map(float, st)), ctx)["path"] for st in states],
+                    dtype=np.int64)
 
 
 def _mid_correction(pose: tuple[float, float, float, float], rng: np.random.Generator,
@@ -116,13 +126,12 @@ def _mid_correction(pose: tuple[float, float, float, float], rng: np.random.Gene
 
 def draw_prior_states(scenario: Scenario, n: int, rng: np.random.Generator
                       ) -> tuple[np.ndarray, np.ndarray]:
-    """``n`` true states and their vision measurements, float64 [n, 4] each, in
-    observation order ``(theta_yz, theta_xz, s_y, s_x)``.
+    """``n`` true states and their vision measurements, float64 [n, 4] each, in pose
+    order ``(theta_xz, theta_yz, s_x, s_y)`` (deg, mm).
 
     Mixture: with probability ``1 - MID_CORRECTION_SHARE`` an initial pose of the scenario,
     else that pose shrunk as in mid-correction (see ``_mid_correction``); feasible in the
-    clearance either way. Measured = true + Gaussian vision noise (``scenario.sensing``),
-    clipped to the observation box like ``BoltPostureEnv``.
+    clearance either way. Measured = true + Gaussian vision noise (``scenario.sensing``).
     """
     if isinstance(n, bool) or not isinstance(n, int) or n < 1:
         raise ValueError(f"n = {n!r}: expected a positive number of samples")
@@ -131,14 +140,11 @@ def draw_prior_states(scenario: Scenario, n: int, rng: np.random.Generator
         pose = scenario.sample_initial_pose(rng)
         if rng.random() < MID_CORRECTION_SHARE:
             pose = _mid_correction(pose, rng, scenario)
-        t_xz, t_yz, s_x, s_y = pose
-        true[k] = (t_yz, t_xz, s_y, s_x)  # pose order -> observation order
+        true[k] = pose
     sn = scenario.sensing
     sigma = np.array([sn.vision_noise_deg, sn.vision_noise_deg,
                       sn.vision_noise_mm, sn.vision_noise_mm])
-    measured = np.clip(true + sigma * rng.standard_normal((n, N_FEATURES)),
-                       -OBS_LIMITS, OBS_LIMITS)
-    return true, measured
+    return true, true + sigma * rng.standard_normal((n, N_FEATURES))
 
 
 def _labels(true: np.ndarray, measured: np.ndarray, scenario: Scenario,
@@ -151,13 +157,14 @@ def _labels(true: np.ndarray, measured: np.ndarray, scenario: Scenario,
 def make_prior_dataset(scenario: Scenario, n: int, rng: np.random.Generator,
                        label_source: LabelSource = "measured"
                        ) -> tuple[np.ndarray, np.ndarray]:
-    """Training data: measured states X float32 [n, 4] and rule paths y int64 [n].
+    """Training data: scale-free measured states X float32 [n, 4] and rule paths y int64 [n].
 
     States as in :func:`draw_prior_states`; ``y`` is the rule on the measured state
     (``label_source="measured"``) or on the true state (``"true"``).
     """
     true, measured = draw_prior_states(scenario, n, rng)
-    return measured.astype(np.float32), _labels(true, measured, scenario, label_source)
+    x = measured / prior_scales(scenario)
+    return x.astype(np.float32), _labels(true, measured, scenario, label_source)
 
 
 # --- training ----------------------------------------------------------------------------
@@ -204,33 +211,55 @@ def _accuracy(net: PriorNet, x: torch.Tensor, y: torch.Tensor) -> float:
         return float((net.logits(x).argmax(dim=-1) == y).float().mean())
 
 
-def train_prior(scenario: Scenario, seed: int, n_train: int = 4000, n_val: int = 1000,
-                epochs: int = 50, lr: float = 1e-3, batch_size: int = 64, hidden: int = 64,
-                label_source: LabelSource = "measured", num_threads: int = 1
+def _split(n: int, k: int) -> list[int]:
+    return [n // k + (1 if i < n % k else 0) for i in range(k)]
+
+
+def _dataset(scenarios: Sequence[Scenario], n: int, rng: np.random.Generator,
+             label_source: str) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Scale-free measured states [n, 4], their labels, the true-state rule's labels and
+    the measured-state rule's labels (the last two for the label-noise ceiling), ``n``
+    split evenly over ``scenarios``."""
+    parts = []
+    for scenario, size in zip(scenarios, _split(n, len(scenarios)), strict=True):
+        if size == 0:
+            continue
+        true, meas = draw_prior_states(scenario, size, rng)
+        parts.append((meas / prior_scales(scenario), _labels(true, meas, scenario, label_source),
+                      rule_paths(true, scenario), rule_paths(meas, scenario)))
+    return tuple(np.concatenate(cols) for cols in zip(*parts, strict=True))  # type: ignore
+
+
+def train_prior(scenarios: Scenario | Sequence[Scenario], seed: int, n_train: int = 4000,
+                n_val: int = 1000, epochs: int = 50, lr: float = 1e-3, batch_size: int = 64,
+                hidden: int = 64, label_source: LabelSource = "measured", num_threads: int = 1
                 ) -> tuple[PriorNet, PriorReport]:
     """Train a :class:`PriorNet` with Adam and cross-entropy; deterministic for a seed.
 
-    Data from ``np.random.default_rng(seed)`` (train, then validation states); weights
-    from ``torch.manual_seed(seed)``. Torch runs on ``num_threads`` threads meanwhile (the
-    previous setting is restored): results are bit-identical for the same thread count.
+    Data from ``np.random.default_rng(seed)`` (train, then validation states, split evenly
+    over the scenarios); weights from ``torch.manual_seed(seed)``. Torch runs on
+    ``num_threads`` threads meanwhile (the previous setting is restored): results are
+    bit-identical for the same thread count.
     """
     _check_positive(n_train=n_train, n_val=n_val, epochs=epochs, lr=lr,
                     batch_size=batch_size, num_threads=num_threads)
+    if isinstance(label_source, str) and label_source not in LABEL_SOURCES:
+        raise ValueError(f"label_source = {label_source!r}: expected one of {LABEL_SOURCES}")
+    group = [scenarios] if isinstance(scenarios, Scenario) else list(scenarios)
+    if not group:
+        raise ValueError("train_prior: expected at least one scenario")
     rng = np.random.default_rng(seed)
-    tr_true, tr_meas = draw_prior_states(scenario, n_train, rng)
-    va_true, va_meas = draw_prior_states(scenario, n_val, rng)
-    y_tr = _labels(tr_true, tr_meas, scenario, label_source)
-    y_va = _labels(va_true, va_meas, scenario, label_source)
-    y_va_true = rule_paths(va_true, scenario)
-    ceiling = float(np.mean(rule_paths(va_meas, scenario) == y_va_true))
+    x_tr_np, y_tr, _, _ = _dataset(group, n_train, rng, label_source)
+    x_va_np, y_va, y_va_true, y_va_meas = _dataset(group, n_val, rng, label_source)
+    ceiling = float(np.mean(y_va_meas == y_va_true))
 
-    x_tr, x_va = (torch.as_tensor(a, dtype=torch.float32) for a in (tr_meas, va_meas))
+    x_tr, x_va = (torch.as_tensor(a, dtype=torch.float32) for a in (x_tr_np, x_va_np))
     t_tr, t_va, t_va_true = (torch.as_tensor(a) for a in (y_tr, y_va, y_va_true))
     prev_threads = torch.get_num_threads()
     torch.set_num_threads(num_threads)
     try:
         torch.manual_seed(seed)
-        net = PriorNet(prior_scales(scenario), hidden)
+        net = PriorNet(np.ones(N_FEATURES), hidden)  # the inputs are scale-free already
         opt = torch.optim.Adam(net.parameters(), lr=lr)
         history: list[dict[str, float]] = []
         for epoch in range(1, epochs + 1):
@@ -260,6 +289,50 @@ def train_prior(scenario: Scenario, seed: int, n_train: int = 4000, n_val: int =
         torch.set_num_threads(prev_threads)
     net.eval()
     return net, report
+
+
+# --- the model-driven prior --------------------------------------------------------------
+
+#: Probability the model-driven prior leaves to each tree action it does not choose, so
+#: that the policy can still learn to prefer another (a product of experts cannot undo 0).
+MODEL_PRIOR_FLOOR = 0.02
+
+
+class ModelPrior:
+    """The contact-aware controller (``twin.controllers.geometric_action``) as a prior: path
+    probabilities *and* magnitudes, from the observation alone (estimate and context).
+
+    ``__call__(obs)`` with raw observations float32 [B, obs_dim] laid out by ``layout``
+    returns ``Advice(probs [B, 4], mean [B, 4, 2])``: ``probs`` puts ``1 - 3 floor`` on the
+    controller's tree action and ``floor`` on each other; ``mean`` holds per tree action
+    the magnitudes the model asks for under each root: the rotation it plans (rotation
+    leaves) and ``-s / max move`` (translation leaves), so a residual policy that takes
+    another path still starts from the model's magnitudes for it.
+    """
+
+    def __init__(self, layout: ObservationLayout, floor: float = MODEL_PRIOR_FLOOR) -> None:
+        if not 0.0 < floor < 1.0 / N_PATHS:
+            raise ValueError(f"floor = {floor}: expected 0 < floor < {1.0 / N_PATHS}")
+        self.layout, self.floor = layout, floor
+
+    def advice_one(self, obs: np.ndarray) -> tuple[int, np.ndarray]:
+        """Chosen tree action and magnitudes float32 [4, 2] of one observation."""
+        ctx = self.layout.context(obs)
+        est = self.layout.best_estimate(obs, ctx)
+        rotate, translate = geometric_magnitudes(est, ctx)
+        chosen = geometric_action(est, ctx)
+        by_leaf = {"M_y": rotate[0], "M_x": rotate[1], "T_x": translate[0],
+                   "T_y": translate[1]}
+        mean = np.array([[by_leaf[x], by_leaf[y]] for x, y in TREE_ACTIONS], np.float32)
+        mean[chosen["path"]] = chosen["magnitude"]
+        return int(chosen["path"]), mean
+
+    def __call__(self, obs: torch.Tensor) -> Advice:
+        rows = obs.detach().cpu().numpy().astype(np.float64)
+        paths, means = zip(*(self.advice_one(row) for row in rows), strict=True)
+        probs = torch.full((len(rows), N_PATHS), self.floor)
+        probs[torch.arange(len(rows)), torch.tensor(paths)] = 1.0 - (N_PATHS - 1) * self.floor
+        return Advice(probs, torch.from_numpy(np.stack(means)))
 
 
 # --- checkpoints -------------------------------------------------------------------------
@@ -317,7 +390,8 @@ def main(argv: Sequence[str] | None = None) -> None:
     if args.out is not None and args.labels == "both":
         parser.error("--out needs --labels measured or --labels true")
     scenario = load_default_scenario()
-    print(f"paths: {list(TREE_PATHS)}; n_train 4000, n_val 1000, 50 epochs, seed {args.seed}")
+    print(f"tree actions: {list(TREE_ACTIONS)}; n_train 4000, n_val 1000, 50 epochs, "
+          f"seed {args.seed}")
     for source in LABEL_SOURCES if args.labels == "both" else (args.labels,):
         net, report = train_prior(scenario, args.seed, label_source=source)
         print(_summary(report))

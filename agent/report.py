@@ -13,10 +13,14 @@ the first folder) plus the PNGs in the first folder's ``report/``:
 * example trajectories of theta and S per step, with the tolerance bands;
 * the failure envelope: outcome over the initial error space (initial max |tilt| against
   initial radial offset);
-* tables comparing the policies (success rate with CI, mean steps, mean final errors, jam
-  rate), overall and per scenario.
+* tables comparing the policies (success rate with CI, mean moves, mean final errors, jam
+  and false-accept rate), overall and per scenario.
 
-A policy that appears in several folders is labelled ``policy [folder name]``. An inline
+A policy that appears in several folders is labelled ``policy [folder name]``; where the
+results hold both acceptance rules (``bolttwin evaluate --acceptance both``) each policy
+is shown under each, ``policy (true-state acceptance)`` and ``policy (measured
+acceptance)``; the sources list names what each policy was (built-in controller or the
+run folder and model it was loaded from). An inline
 script counts, after ``load``, the ``<img>`` elements that are ``complete`` with a
 ``naturalWidth > 0`` and writes the count to ``document.body.dataset.loaded`` (the browser
 test checks that every plot decoded).
@@ -28,10 +32,11 @@ import argparse
 import base64
 import html
 import io
+import json
 import math
 import sys
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -44,12 +49,16 @@ if TYPE_CHECKING:  # matplotlib is imported when plotting: `bolttwin --help` sta
 
 #: Two-sided 95 % normal quantile.
 Z95 = 1.959963984540054
-OUTCOMES = ("success", "jam", "socket_slip", "time_limit", "plant_error", "worker_crash")
+OUTCOMES = ("success", "jam", "socket_slip", "false_accept", "time_limit", "plant_error",
+            "worker_crash")
 OUTCOME_COLOURS = {"success": "#2ca02c", "jam": "#d62728", "socket_slip": "#ff7f0e",
-                   "time_limit": "#7f7f7f", "plant_error": "#9467bd",
-                   "worker_crash": "#8c564b"}
+                   "false_accept": "#e377c2", "time_limit": "#7f7f7f",
+                   "plant_error": "#9467bd", "worker_crash": "#8c564b"}
 DPI = 100
 MAX_EXAMPLES = 6
+
+
+ACCEPTANCE_NAMES = {"true_state": "true-state acceptance", "measured": "measured acceptance"}
 
 
 class ReportError(ValueError):
@@ -88,6 +97,8 @@ def compare(results: pd.DataFrame, by: Sequence[str]) -> pd.DataFrame:
                      "mean_final_tilt_deg": g["final_tilt_max_deg"].mean(),
                      "mean_final_offset_mm": g["final_offset_radial_mm"].mean(),
                      "jam_rate": g["jam"].astype(bool).mean(),
+                     "false_accept_rate": (g["false_accept"].astype(bool).mean()
+                                           if "false_accept" in g else 0.0),
                      "mean_peak_force_n": g["peak_wall_force_n"].mean()})
     return pd.DataFrame(rows)
 
@@ -98,6 +109,8 @@ class ReportData:
     results: pd.DataFrame
     trajectories: pd.DataFrame
     sources: list[Path]
+    manifests: list[dict[str, Any]] = field(default_factory=list)
+    """Each folder's ``evaluation.json`` (what every policy was), ``{}`` if absent."""
 
     @property
     def labels(self) -> list[str]:
@@ -143,9 +156,14 @@ def load_report_data(dirs: Sequence[Path]) -> ReportData:
                                  else "has no episodes")
                               + "; expected the results of bolttwin evaluate")
     labels = _labels(results, [Path(d) for d in dirs])
+    modes = {m for f in results for m in (f["acceptance"].unique() if "acceptance" in f
+                                           else ["true_state"])}
     trajectories = []
     for i, (d, frame, names) in enumerate(zip(dirs, results, labels, strict=True)):
         frame["label"], frame["source"] = frame["policy"].map(names), i
+        if len(modes) > 1:  # both acceptance rules: a label per policy and rule
+            frame["label"] = frame["label"] + " (" + frame["acceptance"].map(
+                ACCEPTANCE_NAMES).fillna(frame["acceptance"]) + ")"
         path = Path(d) / "trajectories.parquet"
         if path.is_file():
             traj = _read(path, "trajectories")
@@ -155,7 +173,16 @@ def load_report_data(dirs: Sequence[Path]) -> ReportData:
     merged = pd.concat(results, ignore_index=True)
     merged["outcome"] = outcome(merged)
     traj_all = pd.concat(trajectories, ignore_index=True) if trajectories else pd.DataFrame()
-    return ReportData(merged, traj_all, [Path(d) for d in dirs])
+    return ReportData(merged, traj_all, [Path(d) for d in dirs],
+                      [_manifest(Path(d)) for d in dirs])
+
+
+def _manifest(folder: Path) -> dict[str, Any]:
+    try:
+        data = json.loads((folder / "evaluation.json").read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        return {}
+    return data if isinstance(data, dict) else {}
 
 
 # --------------------------------------------------------------------------- plots
@@ -410,12 +437,12 @@ window.addEventListener("load", function () {
 
 TABLE_COLUMNS = (
     ("episodes", "episodes", "{:d}"), ("success_rate", "success", "{:.1%}"),
-    ("ci", "95 % CI", "{}"), ("mean_steps", "mean steps", "{:.1f}"),
-    ("mean_steps_to_seat", "mean steps to seat", "{:.1f}"),
+    ("ci", "95 % CI", "{}"), ("mean_steps", "mean moves", "{:.1f}"),
+    ("mean_steps_to_seat", "mean moves to seat", "{:.1f}"),
     ("mean_final_tilt_deg", "mean final max |θ| (deg)", "{:.3f}"),
     ("mean_final_offset_mm", "mean final radial S (mm)", "{:.3f}"),
-    ("jam_rate", "jam rate", "{:.1%}"), ("mean_peak_force_n", "mean peak wall force (N)",
-                                         "{:.1f}"),
+    ("jam_rate", "jam rate", "{:.1%}"), ("false_accept_rate", "false accepts", "{:.1%}"),
+    ("mean_peak_force_n", "mean peak wall force (N)", "{:.1f}"),
 )
 
 
@@ -444,10 +471,15 @@ def _sources_html(data: ReportData) -> str:
     for i, path in enumerate(data.sources):
         rows = data.results[data.results["source"] == i]
         plants = ", ".join(sorted(map(str, rows["plant"].unique()))) if "plant" in rows else "?"
+        policies = (data.manifests[i].get("policies") or {}) if i < len(data.manifests) else {}
+        what = "; ".join(f"{html.escape(str(k))} = <code>{html.escape(str(v.get('spec')))}"
+                         f"</code> ({html.escape(str(v.get('fingerprint')))})"
+                         for k, v in policies.items() if isinstance(v, dict))
         items.append(f"<li><code>{html.escape(str(path))}</code>: {len(rows)} episodes, "
                      f"policies {html.escape(', '.join(map(str, rows['label'].unique())))}, "
                      f"plant {html.escape(plants)}, seeds {int(rows['seed'].min())}–"
-                     f"{int(rows['seed'].max())}</li>")
+                     f"{int(rows['seed'].max())}"
+                     + (f"<br>policy artefacts: {what}" if what else "") + "</li>")
     return "<ul class=\"meta\">" + "".join(items) + "</ul>"
 
 

@@ -47,13 +47,12 @@ import torch
 from gymnasium import spaces
 from gymnasium.vector import VectorWrapper
 from gymnasium.vector.utils import iterate
-from gymnasium.wrappers import TimeLimit
 from tqdm import tqdm
 
 from agent.checkpoint import read_checkpoint
-from agent.mappo import PAPER_PRIOR_SIZES, AlgoConfig, env_spaces, get_algorithm, make_agent
+from agent.mappo import PAPER_PRIOR_SIZES, AlgoConfig, get_algorithm, make_agent
 from agent.ppo import PPO, lr_at
-from agent.prior import PriorReport, load_prior, save_prior
+from agent.prior import ModelPrior, PriorReport, load_prior, save_prior
 from twin.env import BoltPostureEnv, PlantKind
 from twin.scenario import Scenario, load_scenario
 from twin.vector import ProcessVectorEnv
@@ -70,14 +69,15 @@ EVAL_SEED_BASE = 10_000
 #: Training episode seeds lie in [TRAIN_SEED_FLOOR, 2 * TRAIN_SEED_FLOOR): never an eval seed.
 TRAIN_SEED_FLOOR = 1 << 62
 CHECKPOINT_FORMAT = "bolttwin.train"
-CHECKPOINT_VERSION = 1
+CHECKPOINT_VERSION = 2
 MODEL_FORMAT = "bolttwin.model"
+MODEL_VERSION = 2
 #: Metrics columns measured with the wall clock (they differ between identical runs).
 WALL_CLOCK_COLUMNS: tuple[str, ...] = (
     "wall_s", "rollout/sps", "rollout/collect_sps", "rollout/env_s", "rollout/agent_s",
     "rollout/agent_share", "eval/wall_s", "eval/agent_s")
 #: Settings that must match for a resume (else the run would not be the same run).
-RESUME_KEYS: tuple[str, ...] = ("scenario_path", "seed", "num_envs", "num_steps",
+RESUME_KEYS: tuple[str, ...] = ("scenario_paths", "seed", "num_envs", "num_steps",
                                 "total_steps", "plant", "eval_every", "eval_episodes",
                                 "prior_sizes")
 
@@ -162,10 +162,12 @@ class SeededEpisodes(gym.Wrapper[Any, Any, Any, Any]):
                 "stream": self.stream}
 
 
-def make_twin_env(scenario: Scenario, action_type: str, plant: PlantKind) -> gym.Env[Any, Any]:
-    """``BoltPostureEnv`` with the scenario's time limit (``max_steps``)."""
-    env = BoltPostureEnv(scenario, action_type=action_type, plant=plant)  # type: ignore[arg-type]
-    return TimeLimit(env, max_episode_steps=scenario.episode.max_steps)
+def make_twin_env(scenarios: Scenario | Sequence[Scenario], action_type: str,
+                  plant: PlantKind, history: int = 1, estimate: bool = True
+                  ) -> gym.Env[Any, Any]:
+    """``BoltPostureEnv`` on one or several scenarios (it ends episodes at ``max_steps``)."""
+    return BoltPostureEnv(scenarios, action_type=action_type,  # type: ignore[arg-type]
+                          plant=plant, history=history, estimate=estimate)
 
 
 def _worker_env(base: EnvFactory, stream: int, index: int) -> SeededEpisodes:
@@ -230,7 +232,7 @@ def evaluate(ppo: PPO, env: gym.Env[Any, Any], episodes: int,
     ``hypot(S_x, S_y)`` (mm); NaN for an env without ``pose``."""
     start = time.perf_counter()
     agent_s = 0.0
-    returns, steps, successes, tilts, offsets = [], [], [], [], []
+    returns, steps, successes, tilts, offsets, false = [], [], [], [], [], []
     for j in range(episodes):
         obs, info = env.reset(seed=seed_base + j)
         total, n, done = 0.0, 0, False
@@ -245,6 +247,7 @@ def evaluate(ppo: PPO, env: gym.Env[Any, Any], episodes: int,
         returns.append(total)
         steps.append(n)
         successes.append(bool(info.get("success", False)))
+        false.append(info.get("failure") == "false_accept")
         pose = info.get("pose")
         tilts.append(math.hypot(pose[0], pose[1]) if pose is not None else math.nan)
         offsets.append(math.hypot(pose[2], pose[3]) if pose is not None else math.nan)
@@ -253,6 +256,7 @@ def evaluate(ppo: PPO, env: gym.Env[Any, Any], episodes: int,
             "eval/mean_steps": float(np.mean(steps)),
             "eval/final_tilt_deg": float(np.mean(tilts)),
             "eval/final_offset_mm": float(np.mean(offsets)),
+            "eval/false_accept_rate": float(np.mean(false)),
             "eval/wall_s": time.perf_counter() - start, "eval/agent_s": agent_s}
 
 
@@ -310,7 +314,7 @@ def load_checkpoint(path: str | Path) -> dict[str, Any]:
     data = read_checkpoint(path, "training checkpoint", CHECKPOINT_FORMAT, entries,
                            CHECKPOINT_VERSION, " (nothing to resume; start without --resume)")
     for key in entries:
-        kind = list if key in ("metrics", "evals") else dict
+        kind = list if key in ("metrics", "evals", "scenario") else dict
         if not isinstance(data[key], kind):
             raise ValueError(f"training checkpoint {str(path)!r}: entry {key!r} is a "
                              f"{type(data[key]).__name__}: expected a {kind.__name__}")
@@ -401,9 +405,10 @@ def _set_rollout_state(ppo: PPO, obs: np.ndarray, ep_return: np.ndarray,
 class _Run:
     """The state and files of one training run (``train`` drives it)."""
 
-    def __init__(self, run_dir: Path, algo: AlgoConfig, scenario: Scenario,
+    def __init__(self, run_dir: Path, algo: AlgoConfig, scenarios: list[Scenario],
                  settings: dict[str, Any]) -> None:
-        self.run_dir, self.algo, self.scenario, self.settings = run_dir, algo, scenario, settings
+        self.run_dir, self.algo, self.scenarios = run_dir, algo, scenarios
+        self.settings = settings
         self.checkpoint = run_dir / "checkpoint.pt"
         self.metrics: list[dict[str, float]] = []
         self.evals: list[dict[str, float]] = []
@@ -434,29 +439,38 @@ class _Run:
         if data["algo"] != self.algo.to_dict():
             raise ValueError(f"{where}: algorithm config {data['algo']!r} differs from "
                              f"{self.algo.to_dict()!r}")
-        if data["scenario"] != self.scenario.model_dump(mode="json"):
-            raise ValueError(f"{where}: the scenario {self.settings['scenario_path']} changed "
-                             "since the checkpoint was written")
+        if data["scenario"] != self._scenario_dumps():
+            raise ValueError(f"{where}: a scenario of {self.settings['scenario_paths']} "
+                             "changed since the checkpoint was written")
+
+    def _scenario_dumps(self) -> list[dict[str, Any]]:
+        return [s.model_dump(mode="json") for s in self.scenarios]
 
     def save_checkpoint(self, ppo: PPO, recorder: ReplayRecorder) -> None:
         data = {"format": CHECKPOINT_FORMAT, "version": CHECKPOINT_VERSION,
                 "algo": self.algo.to_dict(), "run": dict(self.settings),
-                "scenario": self.scenario.model_dump(mode="json"), "ppo": ppo.state_dict(),
+                "scenario": self._scenario_dumps(), "ppo": ppo.state_dict(),
                 "global_step": ppo.global_step, "metrics": self.metrics, "evals": self.evals,
                 "envs": {**_rollout_state(ppo), "replay": recorder.states},
                 "timing": dict(self.timing)}
         _atomic_write(self.checkpoint, lambda f: torch.save(data, f))
 
-    def write_config(self, scenario_path: Path, prior: PriorReport | None) -> None:
+    def write_config(self, scenario_paths: Sequence[Path], prior: PriorReport | None) -> None:
         config = {"algo": self.algo.to_dict(), **self.settings,
-                  "scenario_path": str(scenario_path),
-                  "scenario_content": scenario_path.read_text(encoding="utf-8"),
+                  "scenario_paths": [str(p) for p in scenario_paths],
+                  "scenario_contents": {str(p): p.read_text(encoding="utf-8")
+                                        for p in scenario_paths},
                   "git_revision": git_revision(),
                   "prior": None if prior is None else dataclasses.asdict(prior)}
         _write_text(self.run_dir / "config.json", json.dumps(config, indent=2) + "\n")
 
     def save_model(self, ppo: PPO) -> None:
-        data = {"format": MODEL_FORMAT, "version": 1, "algo": self.algo.to_dict(),
+        spec = ppo.spec
+        spaces_ = {"obs_dim": ppo.obs_dim, "action": {"kind": spec.kind, "dim": spec.dim,
+                                                      "low": list(spec.low),
+                                                      "high": list(spec.high)}}
+        data = {"format": MODEL_FORMAT, "version": MODEL_VERSION, "algo": self.algo.to_dict(),
+                "spaces": spaces_,
                 "ppo_config": dataclasses.asdict(ppo.config), "model": ppo.model.state_dict(),
                 "prior_alpha": ppo.prior_alpha, "global_step": ppo.global_step}
         _atomic_write(self.run_dir / "model.pt", lambda f: torch.save(data, f))
@@ -466,51 +480,59 @@ def _eval_due(step: int, prev: int, every: int, total: int) -> bool:
     return step // every > prev // every or step >= total
 
 
-def train(scenario_path: str | os.PathLike[str], algo_name: str, total_steps: int,
+def train(scenario_path: str | os.PathLike[str] | Sequence[str | os.PathLike[str]],
+          algo_name: str, total_steps: int,
           seed: int = 0, run_dir: str | os.PathLike[str] | None = None, num_envs: int = 8,
           plant: PlantKind = "fmu", eval_every: int = 10_000, eval_episodes: int = 20,
           resume: bool = False, progress: bool = True, *, num_steps: int | None = None,
           env_factory: EnvFactory | None = None,
           prior_sizes: tuple[int, int, int] = PAPER_PRIOR_SIZES,
-          stop_after: int | None = None) -> TrainResult:
+          stop_after: int | None = None, history: int | None = None,
+          estimate: bool | None = None, acceptance: str | None = None) -> TrainResult:
     """Train ``algo_name`` (``agent.mappo.ALGORITHMS``) for ``total_steps`` env steps.
 
-    ``run_dir`` defaults to ``runs/<scenario>-<algo>-s<seed>``; it must not hold a
+    ``scenario_path``: one scenario file or several (each episode draws one of them: one
+    policy for all those joints). ``run_dir`` defaults to
+    ``runs/<scenario>-<algo>-s<seed>`` (``library`` for several scenarios); it must not hold a
     checkpoint unless ``resume`` (which continues it; settings must match). ``num_steps``
     overrides the algorithm's steps per env per rollout. ``env_factory`` (picklable, e.g.
     a ``functools.partial``) replaces the twin (tests: the tiny env); it builds the env
     *without* the seeding wrapper and must end episodes itself (time limit).
     ``prior_sizes`` = (train, validation, epochs) of the prior network. ``stop_after``
     ends this call once that many steps are done (a time-boxed chunk; resume continues).
+    ``history`` / ``estimate`` override the algorithm's observation layout, ``acceptance``
+    (``true_state`` / ``measured``) every scenario's acceptance rule.
     """
     algo = get_algorithm(algo_name)
+    algo = dataclasses.replace(algo, **{k: v for k, v in (("history", history),
+                                                           ("estimate", estimate))
+                                        if v is not None})
     num_steps = algo.ppo.num_steps if num_steps is None else num_steps
     _check_args(total_steps, seed, num_envs, num_steps, eval_every, eval_episodes, stop_after)
-    scenario_path = Path(scenario_path).resolve()
-    scenario = load_scenario(scenario_path)
-    scenario = scenario.model_copy(
-        update={"episode": scenario.episode.model_copy(update={"reward": algo.reward})})
+    paths = _scenario_paths(scenario_path)
+    scenarios = [_with_episode(load_scenario(p), algo.reward, acceptance) for p in paths]
     algo = _scaled_ppo(algo, num_envs, num_steps, total_steps, seed)
-    run_dir = Path(run_dir or Path("runs") / f"{scenario.name}-{algo.name}-s{seed}")
-    settings = {"scenario_path": str(scenario_path), "seed": seed, "num_envs": num_envs,
+    label = scenarios[0].name if len(scenarios) == 1 else "library"
+    run_dir = Path(run_dir or Path("runs") / f"{label}-{algo.name}-s{seed}")
+    settings = {"scenario_paths": [str(p) for p in paths], "seed": seed, "num_envs": num_envs,
                 "num_steps": num_steps, "total_steps": total_steps, "plant": plant,
                 "eval_every": eval_every, "eval_episodes": eval_episodes,
                 "prior_sizes": list(prior_sizes),
                 "env_factory": None if env_factory is None else repr(env_factory)}
-    run = _Run(run_dir, algo, scenario, settings)
+    run = _Run(run_dir, algo, scenarios, settings)
     fresh_dir = not run_dir.exists()  # a failed run removes the folder it made (no checkpoint)
     data = _prepare_run_dir(run, resume)
-    base: EnvFactory = env_factory or functools.partial(make_twin_env, scenario,
-                                                        algo.action_type, plant)
+    base: EnvFactory = env_factory or functools.partial(
+        make_twin_env, scenarios, algo.action_type, plant, algo.history, algo.estimate)
     threads = torch.get_num_threads()
     torch.set_num_threads(1)  # small networks: threads only contend with the env workers
     envs: ReplayRecorder | None = None
     eval_env: gym.Env[Any, Any] | None = None
     try:
         eval_env = base()  # also tells the spaces of the env actually trained on
-        ppo, report = _make_ppo(run, data, scenario_path, prior_sizes, eval_env)
+        ppo, report = _make_ppo(run, data, paths, prior_sizes, eval_env)
         if data is not None:
-            _repair_config(run, scenario_path, report)
+            _repair_config(run, paths, report)
         if not eval_episodes:
             eval_env.close()
             eval_env = None
@@ -532,6 +554,30 @@ def train(scenario_path: str | os.PathLike[str], algo_name: str, total_steps: in
     t = run.timing
     return TrainResult(run_dir, algo.name, seed, ppo.global_step, total_steps, run.metrics,
                        run.evals, t["wall_s"], t["env_s"], t["agent_s"], t["eval_s"], report)
+
+
+def _scenario_paths(spec: str | os.PathLike[str] | Sequence[str | os.PathLike[str]]
+                    ) -> list[Path]:
+    """One or several scenario files, resolved; ``ValueError`` for none or a repeat."""
+    items = [spec] if isinstance(spec, str | os.PathLike) else list(spec)
+    if not items:
+        raise ValueError("train: no scenario file given; expected one or more YAML files")
+    paths = [Path(p).resolve() for p in items]
+    if len(set(paths)) != len(paths):
+        raise ValueError(f"train: scenario files {[str(p) for p in items]}: a file is given "
+                         "twice; expected each once")
+    return paths
+
+
+def _with_episode(scenario: Scenario, reward: str, acceptance: str | None) -> Scenario:
+    """The scenario with the algorithm's reward (and an acceptance rule, if given)."""
+    update: dict[str, Any] = {"reward": reward}
+    if acceptance is not None:
+        if acceptance not in ("true_state", "measured"):
+            raise ValueError(f"train: acceptance = {acceptance!r}: expected true_state or "
+                             "measured")
+        update["acceptance"] = acceptance
+    return scenario.model_copy(update={"episode": scenario.episode.model_copy(update=update)})
 
 
 def _prepare_run_dir(run: _Run, resume: bool) -> dict[str, Any] | None:
@@ -562,7 +608,8 @@ def _discard_unused_run_dir(run: _Run) -> None:
         shutil.rmtree(run.run_dir, ignore_errors=True)
 
 
-def _repair_config(run: _Run, scenario_path: Path, prior: PriorReport | None) -> None:
+def _repair_config(run: _Run, scenario_paths: Sequence[Path], prior: PriorReport | None
+                   ) -> None:
     """On resume: a missing or corrupt ``config.json`` is written again (from this run's
     settings, which the checkpoint has just matched), with a warning, so the folder stays
     a run that ``evaluate --policy`` can load."""
@@ -573,22 +620,23 @@ def _repair_config(run: _Run, scenario_path: Path, prior: PriorReport | None) ->
         ok = False
     if not ok:
         log.warning("%s: missing or corrupt; written again from the run's settings", path)
-        run.write_config(scenario_path, prior)
+        run.write_config(scenario_paths, prior)
 
 
-def _make_ppo(run: _Run, data: dict[str, Any] | None, scenario_path: Path,
+def _make_ppo(run: _Run, data: dict[str, Any] | None, scenario_paths: Sequence[Path],
               prior_sizes: tuple[int, int, int], probe: gym.Env[Any, Any]
               ) -> tuple[PPO, PriorReport | None]:
     obs_space, act_space = probe.observation_space, probe.action_space
     prior_file = run.run_dir / "prior.pt"
-    prior = load_prior(prior_file) if data is not None and run.algo.prior != "none" else None
-    ppo, report = make_agent(run.algo, run.scenario, run.settings["seed"], prior=prior,
+    trained_prior = run.algo.uses_prior and run.algo.prior_source == "network"
+    prior = load_prior(prior_file) if data is not None and trained_prior else None
+    ppo, report = make_agent(run.algo, run.scenarios, run.settings["seed"], prior=prior,
                              prior_sizes=prior_sizes, observation_space=obs_space,
                              action_space=act_space)
     if data is None:
         if ppo.prior is not None and report is not None:
             save_prior(prior_file, ppo.prior, report)  # type: ignore[arg-type]
-        run.write_config(scenario_path, report)
+        run.write_config(scenario_paths, report)
         return ppo, report
     if data["ppo"].get("config") != dataclasses.asdict(ppo.config):
         raise ValueError(f"checkpoint {str(run.checkpoint)!r}: PPO config "
@@ -701,26 +749,51 @@ def _postfix(row: dict[str, float], evals: list[dict[str, float]]) -> dict[str, 
 
 
 # --------------------------------------------------------------------------- trained agents
-def load_trained(run_dir: str | os.PathLike[str]) -> PPO:
-    """The agent of ``run_dir/model.pt`` (+ ``prior.pt``), ready for ``PPO.act``."""
-    data = read_checkpoint(Path(run_dir) / "model.pt", "trained model", MODEL_FORMAT,
-                           ("algo", "ppo_config", "model", "prior_alpha", "global_step"))
+def load_trained(run_dir: str | os.PathLike[str]) -> tuple[PPO, AlgoConfig]:
+    """The agent of ``run_dir/model.pt`` (+ ``prior.pt``), ready for ``PPO.act``, and its
+    algorithm."""
+    path = Path(run_dir) / "model.pt"
+    data = read_checkpoint(path, "trained model", MODEL_FORMAT,
+                           ("algo", "spaces", "ppo_config", "model", "prior_alpha",
+                            "global_step"), MODEL_VERSION)
     algo = AlgoConfig.from_dict(data["algo"])
-    prior = load_prior(Path(run_dir) / "prior.pt") if algo.prior != "none" else None
-    obs_space, act_space = env_spaces(algo.action_type)
-    ppo = PPO(type(algo.ppo)(**data["ppo_config"]), obs_space, act_space,
-              prior=None if prior is None else prior[0])
+    prior: Any = None
+    if algo.uses_prior:
+        prior = (ModelPrior(algo.layout) if algo.prior_source == "model"
+                 else load_prior(Path(run_dir) / "prior.pt")[0])
+    obs_space, act_space = _spaces(data["spaces"], path)
+    ppo = PPO(type(algo.ppo)(**data["ppo_config"]), obs_space, act_space, prior=prior)
     ppo.model.load_state_dict(data["model"])
     ppo.prior_alpha = float(data["prior_alpha"])
     ppo.global_step = int(data["global_step"])
-    return ppo
+    return ppo, algo
+
+
+def _spaces(stored: Any, path: Path) -> tuple[spaces.Box, spaces.Space[Any]]:
+    """The observation and action space a model was trained with (``model.pt`` entry)."""
+    try:
+        obs_dim, action = int(stored["obs_dim"]), stored["action"]
+        low = np.asarray(action["low"], np.float32)
+        high = np.asarray(action["high"], np.float32)
+        obs = spaces.Box(-np.inf, np.inf, (obs_dim,), np.float32)
+        if action["kind"] == "tree":
+            act: spaces.Space[Any] = spaces.Dict({
+                "path": spaces.Discrete(int(action["dim"])),
+                "magnitude": spaces.Box(low, high, dtype=np.float32)})
+        else:
+            act = spaces.Box(low, high, dtype=np.float32)
+    except (KeyError, TypeError, ValueError) as exc:
+        raise ValueError(f"trained model {str(path)!r}: entry 'spaces' = {stored!r} is not a "
+                         f"space description ({exc})") from None
+    return obs, act
 
 
 class TrainedAgentPolicy:
-    """A trained agent as an evaluation policy: deterministic ``act(obs)`` per observation."""
+    """A trained agent as an evaluation policy: deterministic ``act(obs)`` per observation,
+    with the action type and observation layout its environment must have."""
 
-    def __init__(self, ppo: PPO, action_type: str) -> None:
-        self.ppo, self.action_type = ppo, action_type
+    def __init__(self, ppo: PPO, algo: AlgoConfig) -> None:
+        self.ppo, self.action_type, self.layout = ppo, algo.action_type, algo.layout
 
     def act(self, obs: np.ndarray) -> Any:
         return self.ppo.act(obs, deterministic=True)
@@ -728,12 +801,7 @@ class TrainedAgentPolicy:
 
 def load_trained_policy(run_dir: str | os.PathLike[str]) -> TrainedAgentPolicy:
     """``agent.policies.load_policy`` entry: the run's agent with its action type."""
-    ppo = load_trained(run_dir)
-    config = json.loads((Path(run_dir) / "config.json").read_text())
-    action_type = config.get("algo", {}).get("action_type")
-    if action_type is None:
-        action_type = "tree" if ppo.spec.kind == "tree" else "flat"
-    return TrainedAgentPolicy(ppo, str(action_type))
+    return TrainedAgentPolicy(*load_trained(run_dir))
 
 
 __all__ = ["EVAL_SEED_BASE", "WALL_CLOCK_COLUMNS", "ReplayRecorder", "SeededEpisodes",

@@ -237,6 +237,18 @@ class ProbabilisticTree:
             walk(k, ())
         return tuple(out)
 
+    def actions_per_root(self) -> tuple[tuple[str, ...], ...]:
+        """Joint actions taking one root-to-leaf path under *each* root at once (the x-y
+        stage moves both axes in one step): the leaves, in root order; the product of the
+        roots' path sets, first root slowest. For the bolt: ``twin.actions.TREE_ACTIONS``."""
+        by_root: dict[str, list[str]] = {}
+        for path in self.paths():
+            by_root.setdefault(path[0], []).append(path[-1])
+        combos: list[tuple[str, ...]] = [()]
+        for root in dict.fromkeys(p[0] for p in self.paths()):
+            combos = [(*c, leaf) for c in combos for leaf in by_root[root]]
+        return tuple(combos)
+
     def level_of(self, action: str) -> int:
         """Level (1 = roots) of ``action``."""
         for k, level in enumerate(self.levels, start=1):

@@ -1,6 +1,6 @@
 """BoltTwin's digital twin: bolt model, FMUs, co-simulation and the Gymnasium env.
 
-Importing ``twin`` registers ``BoltPosture-v0`` with Gymnasium (no FMU is loaded until an
+Importing ``twin`` registers ``BoltPosture-v1`` with Gymnasium (no FMU is loaded until an
 environment is made).
 """
 

@@ -38,9 +38,11 @@ def _fmt_pose(pose: Sequence[float]) -> str:
 
 
 def cmd_demo(args: argparse.Namespace) -> int:
-    """Scripted correction episodes (prior-knowledge rule) through the co-simulation."""
-    from twin.env import TREE_PATHS, BoltPostureEnv
-    from twin.policies import rule_action
+    """Scripted correction episodes through the co-simulation: the contact-aware geometric
+    controller (``--policy geometric``) or the paper's rule (``--policy rule``)."""
+    from twin.actions import TREE_ACTIONS
+    from twin.controllers import geometric_action, rule_action
+    from twin.env import BoltPostureEnv
 
     scenario = load_scenario(args.scenario)
     if args.plant == "fmu":
@@ -48,28 +50,32 @@ def cmd_demo(args: argparse.Namespace) -> int:
 
         check_plant(scenario, str(args.scenario))  # errors name the scenario file and field
     env = BoltPostureEnv(scenario, action_type="tree", plant=args.plant)
+    controller = geometric_action if args.policy == "geometric" else rule_action
     print(scenario.summary())
     what = "ServoXY.fmu + BoltExudyn.fmu via FMPy" if args.plant == "fmu" else "in-process"
-    print(f"plant: {args.plant} ({what}), policy: prior-knowledge rule")
+    print(f"plant: {args.plant} ({what}), policy: {args.policy}, acceptance: "
+          f"{scenario.episode.acceptance}")
     successes = 0
     for episode in range(args.episodes):
         obs, info = env.reset(seed=args.seed + episode)
         print(f"\nepisode {episode} (seed {args.seed + episode})")
         print(f"  initial  {_fmt_pose(info['pose'])}")
-        for step in range(scenario.episode.max_steps):
-            action = rule_action(obs, scenario)
+        steps, done = 0, False
+        while not done:
+            action = controller(env.layout.best_estimate(obs), env.layout.context(obs))
             obs, _, terminated, truncated, info = env.step(action)
-            upper, leaf = TREE_PATHS[action["path"]]
+            steps += 1
+            done = terminated or truncated
             if args.verbose:
-                print(f"  step {step + 1:2d}  {upper}->{leaf} {float(action['magnitude'][0]):+.2f}"
-                      f"  shaft ({info['shaft_mm'][0]:+.3f}, {info['shaft_mm'][1]:+.3f}) mm"
-                      f"  -> {_fmt_pose(info['pose'])}")
-            if terminated or truncated:
-                break
+                x_leaf, y_leaf = TREE_ACTIONS[action["path"]]
+                m = action["magnitude"]
+                print(f"  step {steps:2d}  a_x->{x_leaf} {float(m[0]):+.2f}, a_y->{y_leaf} "
+                      f"{float(m[1]):+.2f}  shaft ({info['shaft_mm'][0]:+.3f}, "
+                      f"{info['shaft_mm'][1]:+.3f}) mm  -> {_fmt_pose(info['pose'])}")
         outcome = "success" if info["success"] else (info["failure"] or "time limit")
         successes += bool(info["success"])
         print(f"  final    {_fmt_pose(info['pose'])}")
-        print(f"  {outcome} after {step + 1} moves, {info['time_s']:.2f} s simulated, "
+        print(f"  {outcome} after {steps} moves, {info['time_s']:.2f} s simulated, "
               f"wall force {info['wall_force_n']:.1f} N at the end")
     env.close()
     print(f"\n{successes}/{args.episodes} episodes corrected within tolerance "
@@ -164,6 +170,8 @@ def build_parser() -> argparse.ArgumentParser:
     demo.add_argument("--seed", type=int, default=0)
     demo.add_argument("--plant", choices=["fmu", "inprocess"], default="fmu")
     demo.add_argument("--verbose", action="store_true", help="print every move")
+    demo.add_argument("--policy", choices=["geometric", "rule"], default="geometric",
+                      help="scripted controller (twin.controllers)")
     add_table_flag(demo)
     demo.set_defaults(func=cmd_demo)
     check = sub.add_parser("check-scenario", help="validate scenario files and their plants")

@@ -1,31 +1,30 @@
-"""Gymnasium environment of the bolt posture correction task (``BoltPosture-v0``).
+"""Gymnasium environment of the bolt posture correction task (``BoltPosture-v1``).
 
 ## Description
 A bolt sits tilted and offset in a clearance hole; the tightening shaft's socket is on
 its head. Each step the agent moves the shaft (via the x-y servo stage); the co-simulated
-plant (servo FMU + Exudyn bolt FMU, or the same models in-process) responds, and a
-vision system measures the new posture. Goal: bolt upright and centred.
+plant (servo FMU + Exudyn bolt FMU, or the same models in-process) responds, a vision
+system measures the new posture, and the station folds that frame and its own move into
+its pose estimate (``twin.estimator``). Goal: bolt upright and centred.
+
+One environment may hold several scenarios (joints): each episode draws one of them
+uniformly (``options={"scenario": i}`` picks one), so one policy learns every joint.
 
 ## Observation space
-``Box(4,) float32``: vision-measured ``(theta_yz_deg, theta_xz_deg, s_y_mm, s_x_mm)``
-(paper's order): projection angles of the bolt axis (deg) and head-centre offsets (mm),
-each with Gaussian noise of the scenario's ``sensing`` standard deviations.
+``Box(n,) float32``, scale-free (tilts / the joint's max tilt, offsets / its radial
+clearance, moves / the max move) plus the joint's context: the station's estimate and its
+deviations, the last ``history`` vision frames and moves, the context
+(``twin.observation.ObservationLayout`` gives the layout and decodes it). Frames are the
+true pose plus the scenario's calibration bias and Gaussian noise; a lost frame (dropout)
+repeats the previous one and the estimator skips it.
 
 ## Action spaces (``action_type``)
-Magnitudes are in [-1, 1] and scaled by the scenario's ``episode`` limits.
-
-* ``shaft``: ``Box(2,)``, shaft move ``(dx, dy) * max_shaft_move_mm``.
-* ``tree``: ``Dict(path=Discrete(4), magnitude=Box(1,))``, one root-to-leaf path of the
-  probabilistic tree with a signed magnitude: 0 ``(a_x, M_y)`` rotate in xz by
-  ``m * max_tilt_step_deg``; 1 ``(a_x, T_x)`` translate x by ``m * max_shaft_move_mm``;
-  2 ``(a_y, M_x)`` rotate in yz; 3 ``(a_y, T_y)`` translate y. A rotation of ``dtheta``
-  becomes the shaft move ``L tan(dtheta)``, ``L`` = lever from the hole's bottom edge
-  (pivot) to the head centre. Choosing M where T was right (or back) gives a wrong move.
-* ``flat``: ``Box(6,)``, the six primitives ``(a_x, a_y, M_x, M_y, T_x, T_y)`` summed:
-  ``dx = a_x s + L tan(M_y r) + T_x s`` (``s``: max move, ``r``: max tilt step), dy alike.
-
-Every move is clipped to ``max_shaft_move_mm`` per axis and the setpoint to
-``shaft_travel_max_mm`` round the engagement position.
+``tree`` (one leaf per root of the probabilistic tree, one magnitude per root), ``flat``
+(the six primitives summed) and ``shaft`` (plain ``dx, dy``); ``twin.actions`` gives the
+spaces and what each action asks of the shaft under the scenario's ``rotation_model``
+(``contact``: the contact-aware joint model on the station's estimate; ``lever``: the
+earlier lever-only reading). Setpoints are clipped to ``shaft_travel_max_mm`` round the
+engagement position.
 
 ## Reward
 ``scenario.episode.reward`` of ``twin.rewards`` on the posture loss (2-norm of the true
@@ -39,42 +38,54 @@ socket engaged, shaft at ``(0, 0)``. ``options={"pose": (theta_xz, theta_yz, s_x
 forces a pose.
 
 ## Episode end
-* terminated, success: ``|theta_xz|, |theta_yz| <= tilt_tol_deg`` and radial offset
-  ``<= offset_tol_mm`` (true state);
+* terminated, success: with ``episode.acceptance = "true_state"`` when the true pose is
+  within tolerance (``|theta_xz|, |theta_yz| <= tilt_tol_deg``, radial offset
+  ``<= offset_tol_mm``); with ``"measured"`` when the station's estimate is within the
+  tolerances by ``acceptance_z`` standard deviations (``info["accepted"]``), success being
+  scored on the true pose then;
 * terminated, failure: ``info["failure"]`` = ``"jam"`` (hole-wall force above
-  ``jam_force_n``) or ``"socket_slip"`` (socket deflection above ``socket_disengage_mm``);
-* truncated: the time limit (``max_episode_steps``) or a plant fault (FMU error status,
-  solver failure, non-finite output: ``info["failure"] = "plant_error"``, the message in
-  ``info["error"]``; the observation and reward are those of the last good state).
+  ``jam_force_n``), ``"socket_slip"`` (socket deflection above ``socket_disengage_mm``) or
+  ``"false_accept"`` (measured acceptance while the true pose is out of tolerance);
+* truncated: ``max_steps`` of the episode's scenario (the environment counts them itself)
+  or a plant fault (FMU error status, solver failure, non-finite output:
+  ``info["failure"] = "plant_error"``, the message in ``info["error"]``; the observation
+  and reward are those of the last good state).
 
 ## Version history
-* v0: initial version.
+* v1: scale-free observation with the station's estimate, history and joint context; tree
+  actions take a leaf under each root; contact-aware rotation; measured acceptance;
+  several scenarios per environment; the environment truncates at ``max_steps``.
+* v0: measured pose only, one root per tree action, lever-only rotation.
 """
 
 from __future__ import annotations
 
 import logging
 import math
+from collections import deque
+from collections.abc import Sequence
+from dataclasses import dataclass
 from typing import Any, ClassVar, Literal
 
 import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from twin.bolt_model import BoltModelError, BoltPose
+from twin.actions import ACTION_TYPES, ActionType, action_space, shaft_move
+from twin.bolt_model import BoltModelError, BoltModelParams, BoltPose
+from twin.estimator import PoseEstimator
 from twin.fmu import FMUError
+from twin.kinematics import Pose
+from twin.observation import OBS_BOUND, JointContext, ObservationLayout
 from twin.plant import FmuPlant, InProcessPlant, Plant, PlantOutputs
-from twin.rewards import Normalisation, get_reward, posture_loss
+from twin.rewards import Normalisation, RewardFn, get_reward, posture_loss
 from twin.scenario import Scenario, load_default_scenario, load_scenario
 
 log = logging.getLogger(__name__)
-ActionType = Literal["tree", "flat", "shaft"]
-ACTION_TYPES: tuple[str, ...] = ("tree", "flat", "shaft")
 PlantKind = Literal["fmu", "inprocess"]
-#: Root-to-leaf paths of the probabilistic tree: (upper action, leaf action).
-TREE_PATHS: tuple[tuple[str, str], ...] = (("a_x", "M_y"), ("a_x", "T_x"),
-                                           ("a_y", "M_x"), ("a_y", "T_y"))
-OBS_LIMITS = np.array([15.0, 15.0, 5.0, 5.0], dtype=np.float32)
+ScenarioSpec = Scenario | str
+#: Height of the head above the plate as placed (the twin's bolt model places it so).
+BEARING_GAP_MM = BoltModelParams.__dataclass_fields__["bearing_gap_mm"].default
 
 
 def make_plant(scenario: Scenario, kind: PlantKind) -> Plant:
@@ -86,73 +97,114 @@ def make_plant(scenario: Scenario, kind: PlantKind) -> Plant:
     raise ValueError(f"plant = {kind!r}: expected 'fmu' or 'inprocess'")
 
 
+def joint_context(scenario: Scenario) -> JointContext:
+    """What the station knows of a scenario's joint (``twin.observation.JointContext``)."""
+    st, ep, sn = scenario.station, scenario.episode, scenario.sensing
+    springback = (st.socket_angular_play_deg
+                  + st.socket_slip_moment_nmm / st.socket_rot_stiffness_nmm_per_deg)
+    return JointContext.create(
+        scenario.geometry(), bearing_gap_mm=BEARING_GAP_MM, springback_deg=springback,
+        tilt_tol_deg=ep.tilt_tol_deg, offset_tol_mm=ep.offset_tol_mm,
+        max_move_mm=ep.max_shaft_move_mm, max_tilt_step_deg=ep.max_tilt_step_deg,
+        noise_mm=sn.vision_noise_mm, noise_deg=sn.vision_noise_deg,
+        wall_friction=scenario.joint.friction_wall,
+        servo_saturation_mm=st.servo_v_max_mm_s / st.servo_kp_per_s)
+
+
+@dataclass
+class _Joint:
+    """One scenario of the environment and everything derived from it."""
+
+    scenario: Scenario
+    context: JointContext
+    reward: RewardFn
+    norm: Normalisation
+    plant: Plant | None = None
+
+
 class BoltPostureEnv(gym.Env[np.ndarray, Any]):
     """See the module docstring for the full specification."""
 
     metadata: ClassVar[dict[str, Any]] = {"render_modes": []}
 
-    def __init__(self, scenario: Scenario | str | None = None, action_type: ActionType = "tree",
-                 plant: PlantKind = "fmu") -> None:
-        if isinstance(scenario, str):
-            scenario = load_scenario(scenario)
-        self.scenario = scenario or load_default_scenario()
+    def __init__(self, scenario: ScenarioSpec | Sequence[ScenarioSpec] | None = None,
+                 action_type: ActionType = "tree", plant: PlantKind = "fmu",
+                 history: int = 1, estimate: bool = True) -> None:
         if action_type not in ACTION_TYPES:
             raise ValueError(f"action_type = {action_type!r}: expected one of {ACTION_TYPES}")
+        if plant not in ("fmu", "inprocess"):
+            raise ValueError(f"plant = {plant!r}: expected 'fmu' or 'inprocess'")
+        specs = ([scenario] if scenario is None or isinstance(scenario, Scenario | str)
+                 else list(scenario))
+        if not specs:
+            raise ValueError("BoltPostureEnv: expected at least one scenario")
+        scenarios = [load_scenario(s) if isinstance(s, str) else (s or load_default_scenario())
+                     for s in specs]
+        self._joints = [_Joint(s, joint_context(s), get_reward(s.episode.reward),
+                               Normalisation.from_name(s.episode.reward_normalisation,
+                                                       s.geometry())) for s in scenarios]
         self.action_type = action_type
-        self.geometry = self.scenario.geometry()
-        ep = self.scenario.episode
-        self.max_steps = ep.max_steps
-        self._reward = get_reward(ep.reward)
-        self._norm = Normalisation.from_name(ep.reward_normalisation, self.geometry)
-        self.lever_mm = self.geometry.plate_thickness_mm + self.geometry.head_centre_height_mm
-        self.observation_space = spaces.Box(-OBS_LIMITS, OBS_LIMITS, dtype=np.float32)
-        self.action_space = self._make_action_space(action_type)
+        self.layout = ObservationLayout(history, estimate)
+        self.observation_space = spaces.Box(-OBS_BOUND, OBS_BOUND, (self.layout.size,),
+                                            dtype=np.float32)
+        self.action_space = action_space(action_type)
         self._plant_kind = plant
-        self.plant: Plant = make_plant(self.scenario, plant)
+        self._index = 0
+        self._select(0)
         self._setpoint = np.zeros(2)
         self._steps = 0
         self._last: PlantOutputs | None = None
-        self._measured: np.ndarray | None = None
+        self._frames: deque[Pose] = deque(maxlen=history)
+        self._moves: deque[tuple[float, float]] = deque(maxlen=history)
         self.dropped = False
         self._head0 = np.zeros(2)
 
-    @staticmethod
-    def _make_action_space(action_type: str) -> spaces.Space[Any]:
-        if action_type == "tree":
-            return spaces.Dict({"path": spaces.Discrete(len(TREE_PATHS)),
-                                "magnitude": spaces.Box(-1.0, 1.0, (1,), np.float32)})
-        size = 6 if action_type == "flat" else 2
-        return spaces.Box(-1.0, 1.0, (size,), np.float32)
+    # ----------------------------------------------------------------- scenarios
+    @property
+    def scenarios(self) -> list[Scenario]:
+        """The scenarios this environment draws from."""
+        return [j.scenario for j in self._joints]
+
+    def _select(self, index: int) -> None:
+        joint = self._joints[index]
+        if joint.plant is None:
+            joint.plant = make_plant(joint.scenario, self._plant_kind)
+        self._index = index
+        self.scenario = joint.scenario
+        self.context = joint.context
+        self.geometry = joint.scenario.geometry()
+        self.plant: Plant = joint.plant
+        self.estimator = PoseEstimator(joint.context.kinematics(),
+                                       joint.scenario.sensing.vision_noise_deg,
+                                       joint.scenario.sensing.vision_noise_mm)
+
+    @property
+    def max_steps(self) -> int:
+        """Step limit of the current episode's scenario."""
+        return self.scenario.episode.max_steps
 
     # ----------------------------------------------------------------- actions
-    def _rotation_move(self, dtheta_deg: float) -> float:
-        return self.lever_mm * math.tan(math.radians(dtheta_deg))
-
     def shaft_move_mm(self, action: Any) -> np.ndarray:
-        """Shaft displacement (dx, dy) in mm commanded by ``action`` (before clipping)."""
-        ep = self.scenario.episode
-        s, r = ep.max_shaft_move_mm, ep.max_tilt_step_deg
-        if self.action_type == "shaft":
-            a = np.clip(np.asarray(action, dtype=float).reshape(2), -1.0, 1.0)
-            return a * s
-        if self.action_type == "flat":
-            a_x, a_y, m_x, m_y, t_x, t_y = np.clip(np.asarray(action, dtype=float).reshape(6),
-                                                   -1.0, 1.0)
-            return np.array([a_x * s + self._rotation_move(m_y * r) + t_x * s,
-                             a_y * s + self._rotation_move(m_x * r) + t_y * s])
-        path = int(action["path"])
-        if not 0 <= path < len(TREE_PATHS):
-            raise ValueError(f"tree action path = {path}: expected 0..{len(TREE_PATHS) - 1}")
-        m = float(np.clip(np.asarray(action["magnitude"], dtype=float).reshape(-1)[0], -1, 1))
-        leaf = TREE_PATHS[path][1]
-        move = self._rotation_move(m * r) if leaf.startswith("M") else m * s
-        return np.array([move, 0.0]) if TREE_PATHS[path][0] == "a_x" else np.array([0.0, move])
+        """Shaft displacement (dx, dy) in mm that ``action`` asks for now (before the
+        setpoint's travel limit)."""
+        return shaft_move(action, self.action_type, self.estimator.pose, self.context,
+                          self.scenario.episode.rotation_model)
 
     # ----------------------------------------------------------------- gym API
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None
               ) -> tuple[np.ndarray, dict[str, Any]]:
         super().reset(seed=seed)
-        if options and "pose" in options:
+        options = options or {}
+        if "scenario" in options:
+            index = int(options["scenario"])
+            if not 0 <= index < len(self._joints):
+                raise ValueError(f"options['scenario'] = {index}: expected 0.."
+                                 f"{len(self._joints) - 1}")
+        else:
+            index = int(self.np_random.integers(len(self._joints))) if len(self._joints) > 1 \
+                else 0
+        self._select(index)
+        if "pose" in options:
             pose = BoltPose(*map(float, options["pose"]))
             if not self.geometry.pose_is_feasible(*pose):
                 raise ValueError(f"options['pose'] = {tuple(pose)}: the shank would cut the "
@@ -160,21 +212,25 @@ class BoltPostureEnv(gym.Env[np.ndarray, Any]):
         else:
             pose = BoltPose(*self.scenario.sample_initial_pose(self.np_random))
         self._last = self.plant.reset(pose)
-        self._measured = None
         self._head0 = np.array(pose[2:])
         self._setpoint = np.zeros(2)
         self._steps = 0
-        return self._observe(self._last), self._info(self._last, initial_pose=pose)
+        self._frames.clear()
+        self._moves.clear()
+        frame = self._measure(self._last)
+        self.estimator.reset(frame)
+        self._frames.appendleft(frame)
+        return self._observe(), self._info(self._last, initial_pose=pose)
 
     def step(self, action: Any) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
         if self._last is None:
             raise RuntimeError("BoltPostureEnv.step called before reset")
         ep = self.scenario.episode
-        move = np.clip(self.shaft_move_mm(action), -ep.max_shaft_move_mm, ep.max_shaft_move_mm)
-        setpoint = self._setpoint + move
+        setpoint = self._setpoint + self.shaft_move_mm(action)
         radius = float(np.hypot(*setpoint))
         if radius > ep.shaft_travel_max_mm:
             setpoint *= ep.shaft_travel_max_mm / radius
+        applied = (float(setpoint[0] - self._setpoint[0]), float(setpoint[1] - self._setpoint[1]))
         self._setpoint = setpoint
         self._steps += 1
         remaining = self.max_steps - self._steps
@@ -187,29 +243,48 @@ class BoltPostureEnv(gym.Env[np.ndarray, Any]):
             log.warning("plant fault at step %d of %s, episode truncated: %s", self._steps,
                         self.scenario.name, error)
             last = self._last
-            reward = float(self._reward(self._loss(last.pose)))
-            obs = self._observe(last)
-            return obs, reward, False, True, self._info(last, failure="plant_error", error=error)
+            reward = float(self._joints[self._index].reward(self._loss(last.pose)))
+            return (self._observe(), reward, False, True,
+                    self._info(last, failure="plant_error", error=error))
         self._last = out
-        success = self._success(out.pose)
+        frame = self._measure(out)
+        self.estimator.update(applied, None if self.dropped else frame)
+        self._frames.appendleft(frame)
+        self._moves.appendleft(applied)
+        in_tolerance = self._within_tolerance(out.pose)
+        accepted = self._accepted()
         failure = self._failure(out)
+        if failure is None and accepted and not in_tolerance:
+            failure = "false_accept"
+        success = failure is None and accepted and in_tolerance
         loss = self._loss(out.pose)
-        reward = float(self._reward(loss, success=success))
+        reward = float(self._joints[self._index].reward(loss, success=success))
         if failure and ep.reward != "sparse":
             reward -= remaining
-        obs = self._observe(out)
-        info = self._info(out, failure=failure, success=success)
-        return obs, reward, success or failure is not None, False, info
+        terminated = success or failure is not None
+        truncated = not terminated and self._steps >= self.max_steps
+        info = self._info(out, failure=failure, success=success, accepted=accepted)
+        return self._observe(), reward, terminated, truncated, info
 
     # ----------------------------------------------------------------- helpers
     def _loss(self, pose: BoltPose) -> float:
         return float(posture_loss(pose.theta_yz_deg, pose.theta_xz_deg, pose.s_y_mm,
-                                  pose.s_x_mm, self._norm))
+                                  pose.s_x_mm, self._joints[self._index].norm))
 
-    def _success(self, pose: BoltPose) -> bool:
+    def _within_tolerance(self, pose: Sequence[float]) -> bool:
         ep = self.scenario.episode
-        return (abs(pose.theta_xz_deg) <= ep.tilt_tol_deg and abs(pose.theta_yz_deg)
-                <= ep.tilt_tol_deg and math.hypot(pose.s_x_mm, pose.s_y_mm) <= ep.offset_tol_mm)
+        return (abs(pose[0]) <= ep.tilt_tol_deg and abs(pose[1]) <= ep.tilt_tol_deg
+                and math.hypot(pose[2], pose[3]) <= ep.offset_tol_mm)
+
+    def _accepted(self) -> bool:
+        """The episode's acceptance rule after this step."""
+        ep = self.scenario.episode
+        if ep.acceptance == "true_state":
+            return self._last is not None and self._within_tolerance(self._last.pose)
+        x, sd, z = self.estimator.x, self.estimator.sigma, ep.acceptance_z
+        return (abs(x[0]) + z * sd[0] <= ep.tilt_tol_deg
+                and abs(x[1]) + z * sd[1] <= ep.tilt_tol_deg
+                and math.hypot(x[2], x[3]) + z * max(sd[2], sd[3]) <= ep.offset_tol_mm)
 
     def socket_deflection_mm(self, out: PlantOutputs) -> float:
         """Lateral offset between the shaft and the head's displacement since reset."""
@@ -223,54 +298,66 @@ class BoltPostureEnv(gym.Env[np.ndarray, Any]):
             return "socket_slip"
         return None
 
-    def _observe(self, out: PlantOutputs) -> np.ndarray:
-        """Vision measurement: true pose + calibration bias + noise; a lost frame repeats
-        the previous measurement (``self.dropped`` tells)."""
+    def _measure(self, out: PlantOutputs) -> Pose:
+        """Vision frame: true pose + calibration bias + noise; a lost frame repeats the
+        previous one (``self.dropped`` tells)."""
         sn = self.scenario.sensing
         noise = self.np_random.standard_normal(4)  # drawn always: same stream either way
-        self.dropped = (self._measured is not None and sn.dropout_probability > 0
+        self.dropped = (bool(self._frames) and sn.dropout_probability > 0
                         and bool(self.np_random.random() < sn.dropout_probability))
         if self.dropped:
-            return self._measured.copy()
-        p = out.pose
-        true = np.array([p.theta_yz_deg, p.theta_xz_deg, p.s_y_mm, p.s_x_mm])
-        bias = np.array([sn.vision_bias_deg, sn.vision_bias_deg, sn.vision_bias_mm,
-                         sn.vision_bias_mm])
+            return self._frames[0]
         sigma = np.array([sn.vision_noise_deg, sn.vision_noise_deg, sn.vision_noise_mm,
                           sn.vision_noise_mm])
-        measured = np.clip(true + bias + sigma * noise, -OBS_LIMITS, OBS_LIMITS)
-        self._measured = measured.astype(np.float32)
-        return self._measured.copy()
+        bias = np.array([sn.vision_bias_deg, sn.vision_bias_deg, sn.vision_bias_mm,
+                         sn.vision_bias_mm])
+        return Pose(*(float(v) for v in np.asarray(out.pose) + bias + sigma * noise))
+
+    def _observe(self) -> np.ndarray:
+        return self.layout.encode(self.context, list(self._frames), list(self._moves),
+                                  self.estimator.pose, self.estimator.sigma)
 
     def _info(self, out: PlantOutputs, **extra: Any) -> dict[str, Any]:
         info: dict[str, Any] = {
             "pose": tuple(float(v) for v in out.pose), "loss": self._loss(out.pose),
+            "frame": tuple(self._frames[0]) if self._frames else None,
+            "estimate": tuple(self.estimator.pose),
+            "estimate_sd": tuple(float(v) for v in self.estimator.sigma),
             "shaft_set_mm": tuple(float(v) for v in self._setpoint),
+            "move_mm": self._moves[0] if self._moves else (0.0, 0.0),
             "shaft_mm": out.shaft_xy_mm, "wall_force_n": out.wall_force_n,
             "bearing_force_n": out.bearing_force_n,
             "wall_penetration_mm": out.wall_penetration_mm, "time_s": out.time_s,
-            "success": False, "failure": None, "vision_dropout": self.dropped,
+            "success": False, "failure": None, "accepted": False,
+            "vision_dropout": self.dropped, "scenario": self.scenario.name,
+            "scenario_index": self._index, "acceptance": self.scenario.episode.acceptance,
         }
         info.update(extra)
         return info
 
     def close(self) -> None:
-        self.plant.close()
+        for joint in self._joints:
+            if joint.plant is not None:
+                joint.plant.close()
+
+
+ENV_ID = "BoltPosture-v1"
 
 
 def register() -> None:
-    """Register ``BoltPosture-v0`` (idempotent)."""
-    if "BoltPosture-v0" not in gym.registry:
-        gym.register(id="BoltPosture-v0", entry_point="twin.env:BoltPostureEnv",
-                     max_episode_steps=load_default_scenario().episode.max_steps)
+    """Register ``BoltPosture-v1`` (idempotent; the environment truncates by itself)."""
+    if ENV_ID not in gym.registry:
+        gym.register(id=ENV_ID, entry_point="twin.env:BoltPostureEnv")
 
 
-def make_env(scenario: Scenario | str | None = None, action_type: ActionType = "tree",
-             plant: PlantKind = "fmu") -> gym.Env[np.ndarray, Any]:
-    """``gymnasium.make('BoltPosture-v0', ...)`` with the scenario's own horizon."""
+def make_env(scenario: ScenarioSpec | Sequence[ScenarioSpec] | None = None,
+             action_type: ActionType = "tree", plant: PlantKind = "fmu", history: int = 1,
+             estimate: bool = True) -> gym.Env[np.ndarray, Any]:
+    """``gymnasium.make('BoltPosture-v1', ...)``."""
     register()
-    if isinstance(scenario, str):
-        scenario = load_scenario(scenario)
-    scenario = scenario or load_default_scenario()
-    return gym.make("BoltPosture-v0", scenario=scenario, action_type=action_type, plant=plant,
-                    max_episode_steps=scenario.episode.max_steps)
+    return gym.make(ENV_ID, scenario=scenario, action_type=action_type, plant=plant,
+                    history=history, estimate=estimate)
+
+
+__all__ = ["BEARING_GAP_MM", "ENV_ID", "BoltPostureEnv", "PlantKind", "joint_context",
+           "make_env", "make_plant", "register"]

@@ -382,7 +382,8 @@ class EpisodeConfig(_Section):
     tilt_tol_deg: float = Field(0.25, gt=0)
     """Success when both |theta_xz| and |theta_yz| are within this."""
     offset_tol_mm: float = Field(0.15, gt=0)
-    """Success when both |S_x| and |S_y| are within this (with the tilt tolerance)."""
+    """Success when the radial offset hypot(S_x, S_y) is within this (with the tilt
+    tolerance)."""
     max_shaft_move_mm: float = Field(0.6, gt=0)
     """Largest shaft displacement commanded per environment step and axis."""
     max_tilt_step_deg: float = Field(2.0, gt=0)
@@ -397,6 +398,18 @@ class EpisodeConfig(_Section):
     """Reward mechanism by name (see ``twin.rewards.REWARDS``)."""
     reward_normalisation: NormalisationName = "clearance"
     """Posture-loss scales: paper (90 deg, hole radius) or clearance (max tilt, clearance)."""
+    rotation_model: Literal["contact", "lever"] = "contact"
+    """What the rotation and translation actions mean: contact (approach the wall, pivot
+    about the hole edge; translate without touching) or lever (rotation = the lever move
+    L tan(dtheta) of its axis, translation = the raw move). See ``twin.actions``."""
+    acceptance: Literal["true_state", "measured"] = "true_state"
+    """When the episode ends as corrected: true_state (the true pose is within tolerance:
+    an oracle, for training and comparison) or measured (the station's estimate says so
+    with ``acceptance_z`` standard deviations to spare; success is then scored on the true
+    pose at acceptance and an acceptance outside tolerance fails as false_accept)."""
+    acceptance_z: float = Field(2.0, ge=0, le=10)
+    """Standard deviations of the estimate kept inside the tolerances for measured
+    acceptance (2: a false accept is rare)."""
 
 
 class PlantConfig(_Section):

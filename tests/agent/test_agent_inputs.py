@@ -143,14 +143,16 @@ def test_resume_rewrites_a_corrupt_config(tmp_path: Path, caplog: pytest.LogCapt
 # --- trajectories longer than int16 ---------------------------------------------------------
 
 
-class _EndlessEnv:
-    """Never ends an episode; the pose is the step count, so wrapping would show."""
+class _LongEnv:
+    """Ends an episode only at its step limit (as BoltPostureEnv does); the pose is the step
+    count, so wrapping would show."""
 
-    def __init__(self) -> None:
-        self.k = 0
+    def __init__(self, max_steps: int) -> None:
+        self.k, self.max_steps = 0, max_steps
 
     def _info(self) -> dict[str, Any]:
-        return {"pose": (float(self.k), 0.0, 0.0, 0.0), "wall_force_n": 0.0,
+        pose = (float(self.k), 0.0, 0.0, 0.0)
+        return {"pose": pose, "frame": pose, "estimate": pose, "wall_force_n": 0.0,
                 "shaft_mm": (0.0, 0.0), "success": False, "failure": None, "time_s": 0.0}
 
     def reset(self, seed: int, options: Any = None) -> tuple[np.ndarray, dict[str, Any]]:
@@ -159,7 +161,7 @@ class _EndlessEnv:
 
     def step(self, action: Any) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
         self.k += 1
-        return np.zeros(4, np.float32), 0.0, False, False, self._info()
+        return np.zeros(4, np.float32), 0.0, False, self.k >= self.max_steps, self._info()
 
 
 class _StillPolicy:
@@ -169,7 +171,7 @@ class _StillPolicy:
         pass
 
     def act(self, obs: np.ndarray) -> Any:
-        return {"path": 0, "magnitude": np.zeros(1, np.float32)}
+        return {"path": 0, "magnitude": np.zeros(2, np.float32)}
 
 
 def test_trajectory_steps_do_not_wrap_past_32767() -> None:
@@ -177,7 +179,7 @@ def test_trajectory_steps_do_not_wrap_past_32767() -> None:
     long = scenario.model_copy(update={  # more than any scenario may ask: no validation here
         "episode": scenario.episode.model_copy(update={"max_steps": 40_000})})
     task = EvalTask(str(SCENARIO), "default", 0, 1, 0, "still", "still", "inprocess")
-    row, trajectory = run_episode(_EndlessEnv(), _StillPolicy(), long, task, 0)
+    row, trajectory = run_episode(_LongEnv(40_000), _StillPolicy(), long, task, 0)
     assert row["steps"] == 40_000
     steps = trajectory["step"].to_numpy()
     assert steps.dtype == np.int32 and steps.min() == 0 and steps.max() == 40_000

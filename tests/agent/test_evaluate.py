@@ -20,16 +20,20 @@ from agent.evaluate import (
     part_paths,
     plan_evaluation,
 )
-from agent.policies import PolicyError, RandomPolicy, RulePolicy, load_policy
+from agent.policies import ControllerPolicy, PolicyError, RandomPolicy, load_policy
+from twin.controllers import geometric_action, rule_action
 from twin.env import BoltPostureEnv
 from twin.scenario import load_scenario
 
 REPO = Path(__file__).resolve().parents[2]
 DEFAULT = REPO / "scenarios" / "default.yaml"
+#: The default joint with lever-only rotations: random actions jam there (contact-aware
+#: actions stop short of the wall), so the jam columns are exercised.
+LEVER = Path(__file__).resolve().parent / "lever_default.yaml"
 TABLE = REPO / "scenarios" / "m12_measured_poses.yaml"
 EPISODES = 3
 #: Chunks of 2 episodes: per policy and scenario the tasks 0-1 and 2.
-ARGS = ["--policy", "rule", "random", "--scenarios", str(DEFAULT), str(TABLE),
+ARGS = ["--policy", "rule", "random", "--scenarios", str(LEVER), str(TABLE),
         "--episodes", str(EPISODES), "--plant", "inprocess", "--workers", "2", "--chunk", "2",
         "--no-progress"]
 REQUIRED_COLUMNS = [
@@ -37,8 +41,10 @@ REQUIRED_COLUMNS = [
     "init_theta_xz_deg", "init_theta_yz_deg", "init_s_x_mm", "init_s_y_mm",
     "init_tilt_max_deg", "init_offset_radial_mm", "success", "steps", "time_to_seat_s",
     "final_theta_xz_deg", "final_theta_yz_deg", "final_s_x_mm", "final_s_y_mm",
-    "final_tilt_max_deg", "final_offset_radial_mm", "final_meas_theta_yz_deg",
-    "final_meas_theta_xz_deg", "final_meas_s_y_mm", "final_meas_s_x_mm",
+    "final_tilt_max_deg", "final_offset_radial_mm", "final_meas_theta_xz_deg",
+    "final_meas_theta_yz_deg", "final_meas_s_x_mm", "final_meas_s_y_mm",
+    "final_est_theta_xz_deg", "final_est_theta_yz_deg", "final_est_s_x_mm", "final_est_s_y_mm",
+    "acceptance", "accepted", "false_accept",
     "peak_wall_force_n", "jam", "shaft_travel_mm", "failure", "tilt_tol_deg", "offset_tol_mm",
 ]
 POSE = ["theta_xz_deg", "theta_yz_deg", "s_x_mm", "s_y_mm"]
@@ -107,8 +113,8 @@ def test_result_values_are_consistent(results: pd.DataFrame) -> None:
 def test_episode_i_uses_seed_s_plus_i(results: pd.DataFrame) -> None:
     assert (results["seed"] == results["episode"]).all()
     assert sorted(results["episode"].unique()) == list(range(EPISODES))
-    env = BoltPostureEnv(load_scenario(DEFAULT), plant="inprocess")
-    rows = results[(results["scenario"] == "default") & (results["policy"] == "rule")]
+    env = BoltPostureEnv(load_scenario(LEVER), plant="inprocess")
+    rows = results[(results["scenario"] == "default-lever") & (results["policy"] == "rule")]
     for _, row in rows.iterrows():
         _, info = env.reset(seed=int(row["episode"]))
         np.testing.assert_allclose(row[[f"init_{n}" for n in POSE]].to_numpy(float),
@@ -124,7 +130,7 @@ def test_table_scenario_plays_rows_in_order(results: pd.DataFrame) -> None:
         assert rows["table_row"].tolist() == list(range(EPISODES))
         np.testing.assert_allclose(rows[[f"init_{n}" for n in POSE]].to_numpy(float),
                                    table[:EPISODES], atol=1e-12)
-    assert results.loc[results["scenario"] == "default", "table_row"].isna().all()
+    assert results.loc[results["scenario"] == "default-lever", "table_row"].isna().all()
 
 
 def test_table_rows_wrap_round(tmp_path: Path) -> None:
@@ -169,7 +175,7 @@ def test_rerun_plays_no_episode(evaluated: Path, results: pd.DataFrame,
 
 
 def test_a_deleted_part_is_redone_alone(evaluated: Path, results: pd.DataFrame) -> None:
-    cfg = EvalConfig(["rule", "random"], [str(DEFAULT), str(TABLE)], EPISODES, evaluated,
+    cfg = EvalConfig(["rule", "random"], [str(LEVER), str(TABLE)], EPISODES, evaluated,
                      plant="inprocess", chunk=2)
     task = next(t for t in plan_evaluation(cfg).tasks
                 if t.policy == "rule" and t.scenario_key == "m12_measured_poses"
@@ -245,9 +251,9 @@ def test_an_incomplete_or_corrupt_run_folder_is_one_error(
     (run / "config.json").write_text("{}")
     with pytest.raises(PolicyError, match=f"{run}: cannot load"):
         load_policy(str(run))
-    torch.save({"format": "bolttwin.model", "algo": {}}, run / "model.pt")
+    torch.save({"format": "bolttwin.model", "version": 2, "algo": {}}, run / "model.pt")
     with pytest.raises(PolicyError, match=r"model\.pt'?: missing entries \['global_step', "
-                                          r"'model', 'ppo_config', 'prior_alpha'\]"):
+                                          r"'model', 'ppo_config', 'prior_alpha', 'spaces'\]"):
         load_policy(str(run))
 
 
@@ -257,7 +263,7 @@ def test_an_incomplete_or_corrupt_run_folder_is_one_error(
 def test_random_policy_is_seeded_per_episode() -> None:
     scenario = load_scenario(DEFAULT)
     env = BoltPostureEnv(scenario, plant="inprocess")
-    obs = np.zeros(4, np.float32)
+    obs = np.zeros(env.observation_space.shape, np.float32)
 
     def actions(seed: int) -> list[tuple[int, float]]:
         policy = RandomPolicy()
@@ -271,13 +277,20 @@ def test_random_policy_is_seeded_per_episode() -> None:
     assert paths == {0, 1, 2, 3}
 
 
-def test_rule_policy_is_the_scripted_rule() -> None:
+@pytest.mark.parametrize("name", ["rule", "geometric"])
+def test_builtin_controllers_are_the_scripted_ones(name: str) -> None:
     scenario = load_scenario(DEFAULT)
-    policy = load_policy("rule")
-    assert isinstance(policy, RulePolicy) and policy.action_type == "tree"
+    policy = load_policy(name)
+    assert isinstance(policy, ControllerPolicy) and policy.action_type == "tree"
+    env = BoltPostureEnv(scenario, plant="inprocess")
+    obs, _ = env.reset(seed=0, options={"pose": (1.0, 0.0, 0.2, 0.0)})
     policy.reset(seed=0, scenario=scenario)
-    action = policy.act(np.array([0.0, 1.0, 0.0, 0.0], np.float32))  # theta_xz = +1 deg
-    assert action["path"] == 0 and float(action["magnitude"][0]) == pytest.approx(-0.5)
+    want = (rule_action if name == "rule" else geometric_action)(
+        env.layout.best_estimate(obs), env.layout.context(obs))
+    action = policy.act(obs)
+    assert action["path"] == want["path"]
+    np.testing.assert_array_equal(action["magnitude"], want["magnitude"])
+    env.close()
 
 
 # --- Ray and the FMU plant ------------------------------------------------------------------

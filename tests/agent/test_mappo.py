@@ -1,18 +1,30 @@
-"""MAPPO and its baselines are configurations of one PPO; the mixture ratios the stored prior."""
+"""MAPPO and its baselines are configurations of one PPO; the mixture ratios the stored prior;
+the model-driven prior gives path and magnitudes and the residual policy starts at it."""
 
 from __future__ import annotations
 
 import dataclasses
 
 import gymnasium as gym
+import numpy as np
 import pytest
 import torch
 from tiny_env import TinyPostureEnv
 
-from agent.mappo import ALGORITHMS, TWIN_PPO, AlgoConfig, get_algorithm, make_agent
+from agent.mappo import (
+    ALGORITHMS,
+    TWIN_PPO,
+    TWIN_RESIDUAL_PPO,
+    AlgoConfig,
+    get_algorithm,
+    make_agent,
+)
 from agent.networks import TreeAction
-from agent.ppo import PPO, PPOConfig
-from agent.prior import PriorNet
+from agent.ppo import PPO, Advice, PPOConfig
+from agent.prior import ModelPrior, PriorNet
+from twin.actions import ROTATE, TRANSLATE
+from twin.controllers import geometric_action
+from twin.env import BoltPostureEnv
 from twin.scenario import load_default_scenario
 
 SMALL_PRIOR = (400, 100, 5)
@@ -25,7 +37,7 @@ pytestmark = pytest.mark.usefixtures("one_thread")
     ("ppo", "box", 6, "none", "linear"),
     ("ppo_tree", "tree", 4, "mixture", "linear"),
     ("ppo_adaptive", "box", 6, "none", "adaptive"),
-    ("mappo", "tree", 4, "mixture", "adaptive"),
+    ("mappo_paper", "tree", 4, "mixture", "adaptive"),
 ])
 def test_the_four_algorithms_are_one_ppo_with_different_switches(
         name: str, kind: str, dim: int, prior: str, reward: str) -> None:
@@ -47,13 +59,26 @@ def test_the_four_algorithms_are_one_ppo_with_different_switches(
         assert 0.25 < ppo.prior_alpha <= 1.0
 
 
-def test_every_algorithm_shares_the_ppo_hyper_parameters() -> None:
-    assert {a.ppo for a in ALGORITHMS.values()} == {TWIN_PPO}
+def test_the_algorithms_share_two_sets_of_hyper_parameters() -> None:
+    # one set for learners from scratch, one (smaller noise and step) for residual policies
+    for algo in ALGORITHMS.values():
+        assert algo.ppo == (TWIN_RESIDUAL_PPO if algo.residual else TWIN_PPO), algo.name
     assert TWIN_PPO.gamma == 0.99 and TWIN_PPO.batch_size == 8 * 128
+    assert dataclasses.replace(TWIN_RESIDUAL_PPO, init_log_std=TWIN_PPO.init_log_std,
+                               lr=TWIN_PPO.lr) == TWIN_PPO
+
+
+def test_model_driven_mappo_is_tree_product_residual_adaptive() -> None:
+    algo = ALGORITHMS["mappo"]
+    assert (algo.action_type, algo.prior, algo.prior_source, algo.residual, algo.reward) == (
+        "tree", "product", "model", True, "adaptive")
+    ppo, report = make_agent(algo, load_default_scenario(), seed=1)
+    assert report is None and isinstance(ppo.prior, ModelPrior)
+    assert ppo.config.residual and ppo.config.prior_mode == "product"
 
 
 def test_alpha_is_annealed_linearly_to_zero_over_the_fraction() -> None:
-    mappo = dataclasses.replace(ALGORITHMS["mappo"], prior_anneal_fraction=0.5)
+    mappo = dataclasses.replace(ALGORITHMS["mappo_paper"], prior_anneal_fraction=0.5)
     assert mappo.alpha_at(0.8, 0, 1000) == 0.8
     assert mappo.alpha_at(0.8, 250, 1000) == pytest.approx(0.4)
     assert mappo.alpha_at(0.8, 500, 1000) == 0.0 and mappo.alpha_at(0.8, 900, 1000) == 0.0
@@ -61,14 +86,18 @@ def test_alpha_is_annealed_linearly_to_zero_over_the_fraction() -> None:
 
 
 def test_algo_config_round_trip_and_bad_values() -> None:
-    algo = ALGORITHMS["mappo"]
-    assert AlgoConfig.from_dict(algo.to_dict()) == algo
+    for algo in ALGORITHMS.values():
+        assert AlgoConfig.from_dict(algo.to_dict()) == algo
     with pytest.raises(ValueError, match="prior = 'mixture' needs action_type 'tree'"):
         AlgoConfig("x", "flat", "mixture", "adaptive")
     with pytest.raises(ValueError, match="reward = 'cosine'"):
         AlgoConfig("x", "tree", "none", "cosine")
     with pytest.raises(ValueError, match="prior_anneal_fraction = 0"):
         AlgoConfig("x", "tree", "mixture", "adaptive", prior_anneal_fraction=0)
+    with pytest.raises(ValueError, match="residual needs prior_source 'model'"):
+        AlgoConfig("x", "tree", "product", "adaptive", residual=True)
+    with pytest.raises(ValueError, match="history"):
+        AlgoConfig("x", "tree", "none", "adaptive", history=0)
     with pytest.raises(ValueError, match="expected one of ppo, ppo_tree"):
         get_algorithm("sac")
 
@@ -92,9 +121,60 @@ def test_mixture_log_probs_are_those_of_the_stored_prior() -> None:
     n = 16
     actions = TreeAction(buf.paths.reshape(n), buf.magnitudes.reshape(n, 1))
     stored = buf.prior_probs.reshape(n, 4)
-    logp = ppo._distribution(buf.obs.reshape(n, 4), stored).log_prob(actions)
+    logp = ppo._distribution(buf.obs.reshape(n, 4), Advice(stored, None)).log_prob(actions)
     torch.testing.assert_close(logp, buf.logprobs.reshape(n))  # the ratio starts at 1
     # a different prior would give other old log-probs: the stored one is what matters
     uniform = torch.full((n, 4), 0.25)
-    other = ppo._distribution(buf.obs.reshape(n, 4), uniform).log_prob(actions)
+    other = ppo._distribution(buf.obs.reshape(n, 4), Advice(uniform, None)).log_prob(actions)
     assert (other - logp).abs().max() > 0.05
+
+
+# --------------------------------------------------------------------------- model prior
+def _observations(n: int = 12) -> tuple[BoltPostureEnv, np.ndarray]:
+    env = BoltPostureEnv(plant="inprocess")
+    rows = []
+    for seed in range(n):
+        obs, _ = env.reset(seed=seed)
+        rows.append(obs)
+        for _ in range(3):  # on to nearly upright states (the controller then translates)
+            obs, _, terminated, truncated, _ = env.step(geometric_action(
+                env.layout.best_estimate(obs), env.layout.context(obs)))
+            if terminated or truncated:
+                break
+            rows.append(obs)
+    return env, np.stack(rows)
+
+
+def test_the_model_prior_is_the_geometric_controller() -> None:
+    env, obs = _observations()
+    advice = ModelPrior(env.layout)(torch.as_tensor(obs))
+    assert advice.probs is not None and advice.mean is not None
+    assert advice.probs.shape == (len(obs), 4) and advice.mean.shape == (len(obs), 4, 2)
+    torch.testing.assert_close(advice.probs.sum(1), torch.ones(len(obs)))
+    for row, probs, mean in zip(obs, advice.probs, advice.mean, strict=True):
+        action = geometric_action(env.layout.best_estimate(row), env.layout.context(row))
+        assert int(probs.argmax()) == action["path"]
+        assert float(probs.max()) == pytest.approx(1 - 3 * 0.02)
+        np.testing.assert_allclose(mean[action["path"]], action["magnitude"], rtol=1e-5)
+        # the rotation leaves of the mixed actions carry the rotation's magnitudes
+        np.testing.assert_allclose(mean[1, 0], mean[ROTATE, 0], rtol=1e-6)
+        np.testing.assert_allclose(mean[1, 1], mean[TRANSLATE, 1], rtol=1e-6)
+    assert {int(p.argmax()) for p in advice.probs} == {ROTATE, TRANSLATE}
+    env.close()
+
+
+def test_the_residual_policy_starts_at_the_model() -> None:
+    env, obs = _observations()
+    ppo, _ = make_agent(ALGORITHMS["mappo"], load_default_scenario(), seed=3)
+    actions = ppo.act(obs, deterministic=True)
+    for row, path, magnitude in zip(obs, actions["path"], actions["magnitude"], strict=True):
+        want = geometric_action(env.layout.best_estimate(row), env.layout.context(row))
+        assert path == want["path"]
+        # the actor's last layer starts near zero (gain 0.01): a residual of a few 1e-3
+        np.testing.assert_allclose(magnitude, want["magnitude"], atol=0.03)
+    # without the residual the same path prior would leave the magnitudes to the network
+    ppo_nores, _ = make_agent(ALGORITHMS["mappo_noresidual"], load_default_scenario(), seed=3)
+    plain = ppo_nores.act(obs, deterministic=True)
+    np.testing.assert_array_equal(plain["path"], actions["path"])
+    assert np.abs(plain["magnitude"]).max() < 0.05
+    env.close()

@@ -21,25 +21,36 @@ from agent.networks import (
     path_log_probs,
 )
 
-B, P = 5, 4
+B, P, R = 5, 4, 2
 
 
 @pytest.fixture
 def tree_params() -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, TreeAction]:
     g = torch.Generator().manual_seed(0)
     logits = torch.randn(B, P, generator=g)
-    mean = torch.randn(B, P, generator=g)
-    log_std = torch.tensor([-0.5, 0.0, 0.3, -1.0])
-    action = TreeAction(torch.tensor([0, 3, 1, 2, 3]), torch.randn(B, 1, generator=g))
+    mean = torch.randn(B, P, R, generator=g)
+    log_std = torch.tensor([[-0.5, 0.1], [0.0, -0.2], [0.3, 0.0], [-1.0, 0.4]])
+    action = TreeAction(torch.tensor([0, 3, 1, 2, 3]), torch.randn(B, R, generator=g))
     return logits, mean, log_std, action
 
 
-def _normal_of_path(mean: torch.Tensor, log_std: torch.Tensor, path: torch.Tensor) -> Normal:
-    return Normal(mean[torch.arange(B), path], log_std.exp()[path])
+class _PathNormal:
+    """Independent normals of the chosen path's magnitudes (torch's reference)."""
+
+    def __init__(self, mean: torch.Tensor, log_std: torch.Tensor, path: torch.Tensor) -> None:
+        self.normal = Normal(mean[torch.arange(len(path)), path], log_std.exp()[path])
+
+    def log_prob(self, magnitude: torch.Tensor) -> torch.Tensor:
+        return self.normal.log_prob(magnitude).sum(-1)
+
+
+def _normal_of_path(mean: torch.Tensor, log_std: torch.Tensor, path: torch.Tensor
+                    ) -> _PathNormal:
+    return _PathNormal(mean, log_std, path)
 
 
 def _gauss_entropy_by_path(log_std: torch.Tensor) -> torch.Tensor:
-    return Normal(torch.zeros(P), log_std.exp()).entropy()  # [P]
+    return Normal(torch.zeros(P, R), log_std.exp()).entropy().sum(-1)  # [P]
 
 
 def test_mlp_has_three_orthogonal_layers() -> None:
@@ -74,7 +85,7 @@ def test_tree_log_prob_and_entropy_match_torch(tree_params) -> None:
     dist = TreeDistribution(logits, mean, log_std)
     cat = Categorical(logits=logits)
     expected = cat.log_prob(action.path) + _normal_of_path(mean, log_std, action.path).log_prob(
-        action.magnitude.squeeze(1))
+        action.magnitude)
     torch.testing.assert_close(dist.log_prob(action), expected)
     expected_h = cat.entropy() + (cat.probs * _gauss_entropy_by_path(log_std)).sum(-1)
     torch.testing.assert_close(dist.entropy(), expected_h)
@@ -86,7 +97,7 @@ def test_tree_with_log_prior_is_categorical_of_summed_logits(tree_params) -> Non
     dist = TreeDistribution(logits, mean, log_std, log_prior=prior.log())
     cat = Categorical(logits=logits + prior.log())
     expected = cat.log_prob(action.path) + _normal_of_path(mean, log_std, action.path).log_prob(
-        action.magnitude.squeeze(1))
+        action.magnitude)
     torch.testing.assert_close(dist.log_prob(action), expected)
     expected_h = cat.entropy() + (cat.probs * _gauss_entropy_by_path(log_std)).sum(-1)
     torch.testing.assert_close(dist.entropy(), expected_h)
@@ -100,7 +111,7 @@ def test_tree_mixture_log_prob_is_log_of_mixed_probabilities(tree_params) -> Non
     mixed = alpha * prior + (1 - alpha) * torch.softmax(logits, -1)
     rows = torch.arange(B)
     expected = mixed[rows, action.path].log() + _normal_of_path(
-        mean, log_std, action.path).log_prob(action.magnitude.squeeze(1))
+        mean, log_std, action.path).log_prob(action.magnitude)
     torch.testing.assert_close(dist.log_prob(action), expected)
     cat = Categorical(probs=mixed)
     torch.testing.assert_close(dist.entropy(),
@@ -132,15 +143,16 @@ def test_prior_arguments_are_checked() -> None:
 
 def test_tree_samples_follow_the_path_probabilities() -> None:
     logits = torch.log(torch.tensor([[0.1, 0.2, 0.3, 0.4]])).expand(20000, P)
-    mean = torch.tensor([[-1.0, 0.0, 1.0, 2.0]]).expand(20000, P)
-    dist = TreeDistribution(logits, mean, torch.full((P,), math.log(0.1)))
+    mean = torch.tensor([[[-1.0, 5.0], [0.0, 6.0], [1.0, 7.0], [2.0, 8.0]]]).expand(20000, P, R)
+    dist = TreeDistribution(logits, mean, torch.full((P, R), math.log(0.1)))
     action = dist.sample(torch.Generator().manual_seed(0))
     freq = torch.bincount(action.path, minlength=P).float() / 20000
     torch.testing.assert_close(freq, torch.tensor([0.1, 0.2, 0.3, 0.4]), atol=0.015, rtol=0)
-    # the magnitude is drawn around the chosen path's mean
-    offset = action.magnitude.squeeze(1) - mean[0, action.path]
+    # the magnitudes are drawn around the chosen path's means, one per root
+    offset = action.magnitude - mean[0, action.path]
     assert offset.abs().max().item() < 0.6 and abs(offset.std().item() - 0.1) < 0.01
     assert dist.mode().path.tolist() == [3] * 20000
+    torch.testing.assert_close(dist.mode().magnitude[0], torch.tensor([2.0, 8.0]))
 
 
 def test_running_norm_matches_numpy() -> None:
@@ -160,12 +172,14 @@ def test_running_norm_matches_numpy() -> None:
 
 def test_action_spec_from_spaces_and_to_env() -> None:
     tree = ActionSpec.from_space(spaces.Dict({"path": spaces.Discrete(4),
-                                              "magnitude": spaces.Box(-1, 1, (1,))}))
-    assert (tree.kind, tree.dim, tree.low, tree.high) == ("tree", 4, (-1.0,), (1.0,))
-    sent = tree.to_env(TreeAction(torch.tensor([2, 0]), torch.tensor([[1.7], [-0.3]])))
+                                              "magnitude": spaces.Box(-1, 1, (2,))}))
+    assert (tree.kind, tree.dim, tree.low, tree.high) == ("tree", 4, (-1.0, -1.0), (1.0, 1.0))
+    assert tree.mag_dim == 2
+    sent = tree.to_env(TreeAction(torch.tensor([2, 0]),
+                                  torch.tensor([[1.7, 0.2], [-0.3, -4.0]])))
     assert sent["path"].dtype == np.int64 and sent["path"].tolist() == [2, 0]
     assert sent["magnitude"].dtype == np.float32
-    np.testing.assert_allclose(sent["magnitude"], [[1.0], [-0.3]])  # clipped only when sent
+    np.testing.assert_allclose(sent["magnitude"], [[1.0, 0.2], [-0.3, -1.0]])  # clipped when sent
     box = ActionSpec.from_space(spaces.Box(-2.0, 2.0, (1,)))
     np.testing.assert_allclose(box.to_env(torch.tensor([[3.0], [-0.5]])), [[2.0], [-0.5]])
     with pytest.raises(ValueError, match="expected Box"):
@@ -173,11 +187,14 @@ def test_action_spec_from_spaces_and_to_env() -> None:
 
 
 def test_actor_critic_shapes_and_prior_only_for_tree() -> None:
-    tree = ActorCritic(4, "tree", 4, hidden=16)
+    tree = ActorCritic(4, "tree", 4, hidden=16, mag_dim=2)
     x = tree.normalise(torch.zeros(3, 4))
     dist = tree.distribution(x)
-    assert isinstance(dist, TreeDistribution) and dist.mean.shape == (3, 4)
-    assert tree.value(x).shape == (3,)
+    assert isinstance(dist, TreeDistribution) and dist.mean.shape == (3, 4, 2)
+    assert tree.log_std.shape == (4, 2) and tree.value(x).shape == (3,)
+    # a residual adds the prior's magnitudes to the actor's means
+    base = torch.arange(24, dtype=torch.float32).reshape(3, 4, 2)
+    torch.testing.assert_close(tree.distribution(x, prior_mean=base).mean, dist.mean + base)
     box = ActorCritic(3, "box", 2, hidden=16, normalise_obs=False)
     assert isinstance(box.distribution(torch.zeros(3, 3)), DiagGaussian)
     with pytest.raises(ValueError, match="tree"):

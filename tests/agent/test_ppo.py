@@ -14,7 +14,8 @@ from gymnasium import spaces
 from tiny_env import TinyPostureEnv
 
 from agent.buffer import compute_gae
-from agent.ppo import PPO, PPOConfig, approx_kl, clipped_surrogate, lr_at, value_loss
+from agent.networks import TreeAction
+from agent.ppo import PPO, Advice, PPOConfig, approx_kl, clipped_surrogate, lr_at, value_loss
 
 SAME_STEP = gym.vector.AutoresetMode.SAME_STEP
 
@@ -170,7 +171,7 @@ def test_mixture_prior_with_alpha_one_always_takes_the_prior_path() -> None:
     dist = ppo.model.distribution(buf.obs.reshape(-1, 4))
     mag = torch.distributions.Normal(dist.mean[:, 2], ppo.model.log_std[2].exp())
     torch.testing.assert_close(buf.logprobs.reshape(-1),
-                               mag.log_prob(buf.magnitudes.reshape(-1)).detach())
+                               mag.log_prob(buf.magnitudes.reshape(-1, 1)).sum(-1).detach())
     assert math.isfinite(ppo.update(buf)["losses/policy"])
 
 
@@ -250,3 +251,27 @@ def test_state_dict_round_trip_resumes_the_same_update() -> None:
         assert torch.equal(pa, pb)
     with pytest.raises(ValueError, match="missing keys"):
         resumed.load_state_dict({"model": saved["model"]})
+
+
+def test_a_residual_policy_adds_its_means_to_the_prior_action_and_stores_it() -> None:
+    envs = tiny_envs(2)
+    base = torch.tensor([0.1, -0.2, 0.3, 0.4]).reshape(1, 4, 1)
+
+    def prior(obs: torch.Tensor) -> Advice:
+        return Advice(None, base.expand(obs.shape[0], 4, 1) * obs[:, :1, None])
+
+    cfg = PPOConfig(num_envs=2, num_steps=6, minibatch_size=6, residual=True)
+    ppo = PPO(cfg, envs.single_observation_space, envs.single_action_space, prior=prior)
+    buf = ppo.make_buffer()
+    ppo.collect(envs, buf)
+    assert buf.prior_mean is not None and buf.prior_probs is None
+    raw = buf.prior_mean.reshape(-1, 4, 1)
+    # the stored log-probs are those of N(prior + actor mean, std) of the stored prior
+    dist = ppo.model.distribution(buf.obs.reshape(-1, 4), prior_mean=raw)
+    actions = TreeAction(buf.paths.reshape(-1), buf.magnitudes.reshape(-1, 1))
+    torch.testing.assert_close(dist.log_prob(actions).detach(), buf.logprobs.reshape(-1))
+    plain = ppo.model.distribution(buf.obs.reshape(-1, 4))
+    torch.testing.assert_close(dist.mean, plain.mean + raw)
+    assert math.isfinite(ppo.update(buf)["losses/policy"])
+    with pytest.raises(ValueError, match="needs a prior"):
+        PPO(cfg, envs.single_observation_space, envs.single_action_space)

@@ -69,14 +69,14 @@ def test_bad_network_config_raises(kwargs: dict, message: str) -> None:
 # --- labels and data ---------------------------------------------------------------------
 
 
-def test_rule_paths_in_observation_order() -> None:
-    # (theta_yz, theta_xz, s_y, s_x); tilt threshold = 0.5 * 0.25 deg.
-    states = np.array([[0.1, 2.0, 0.0, 0.0],    # larger tilt in xz: rotate M_y -> 0
-                       [-2.0, 0.1, 0.0, 0.0],   # larger tilt in yz: rotate M_x -> 2
-                       [0.05, -0.1, 0.1, 0.3],  # tilt within 0.125: larger offset s_x -> 1
-                       [0.05, 0.05, -0.3, 0.1],  # larger offset s_y -> 3
-                       [0.0, 0.13, 0.5, 0.5]])  # just above the threshold -> rotate
-    np.testing.assert_array_equal(rule_paths(states, SCENARIO), [0, 2, 1, 3, 0])
+def test_rule_paths_per_root_in_pose_order() -> None:
+    # (theta_xz, theta_yz, s_x, s_y); tilt threshold = 0.5 * 0.25 deg, per root.
+    states = np.array([[2.0, 2.0, 0.0, 0.0],    # both tilted: rotate both -> (M_y, M_x) = 0
+                       [2.0, 0.1, 0.0, 0.3],    # only xz tilted -> (M_y, T_y) = 1
+                       [0.1, -2.0, 0.3, 0.0],   # only yz tilted -> (T_x, M_x) = 2
+                       [0.05, 0.05, -0.3, 0.1],  # upright -> (T_x, T_y) = 3
+                       [0.13, 0.0, 0.5, 0.5]])  # just above the threshold in xz -> 1
+    np.testing.assert_array_equal(rule_paths(states, SCENARIO), [0, 1, 2, 3, 1])
 
 
 def test_dataset_shapes_noise_and_labels() -> None:
@@ -87,8 +87,7 @@ def test_dataset_shapes_noise_and_labels() -> None:
     np.testing.assert_allclose((measured - true).std(axis=0), [0.05, 0.05, 0.1, 0.1],
                                rtol=0.06)
     geo = SCENARIO.geometry()
-    assert all(geo.pose_is_feasible(t[1], t[0], t[3], t[2], margin_mm=FEASIBILITY_MARGIN_MM)
-               for t in true)
+    assert all(geo.pose_is_feasible(*t, margin_mm=FEASIBILITY_MARGIN_MM) for t in true)
     # Mixture: share 1/2 initial poses, 1/2 with tilts times u = 10**U(-2, 0), so for an
     # initial max tilt M: P(u M < 0.3) = clip((log10(0.3 / M) + 2) / 2, 0, 1).
     rng_init = np.random.default_rng(9)
@@ -103,7 +102,8 @@ def test_dataset_shapes_noise_and_labels() -> None:
     x, y = make_prior_dataset(SCENARIO, 500, np.random.default_rng(2))
     assert x.dtype == np.float32 and x.shape == (500, 4)
     assert y.dtype == np.int64 and set(np.unique(y)) == {0, 1, 2, 3}
-    np.testing.assert_array_equal(y, rule_paths(x, SCENARIO))  # labels: rule on X
+    scales = prior_scales(SCENARIO)  # X is scale-free: the rule reads it back in deg/mm
+    np.testing.assert_array_equal(y, rule_paths(x * scales, SCENARIO))  # labels: rule on X
 
 
 def test_true_labels_and_zero_noise() -> None:

@@ -61,7 +61,7 @@ def _same_parameters(dir_a: Path, dir_b: Path) -> None:
 @pytest.fixture(scope="module")
 def tiny_run(tmp_path_factory: pytest.TempPathFactory) -> TrainResult:
     run_dir = tmp_path_factory.mktemp("tiny") / "run"
-    return train(SCENARIO, "mappo", TINY_STEPS, run_dir=run_dir, **TINY_RUN)
+    return train(SCENARIO, "mappo_paper", TINY_STEPS, run_dir=run_dir, **TINY_RUN)
 
 
 # --------------------------------------------------------------------------- files
@@ -92,8 +92,8 @@ def test_short_training_writes_metrics_config_and_a_safe_checkpoint(
     config = json.loads((run_dir / "config.json").read_text())
     assert re.fullmatch(r"[0-9a-f]{40}|unknown", config["git_revision"])
     assert config["git_revision"] != "unknown"  # the tests run inside the git checkout
-    assert config["algo"]["name"] == "mappo" and config["seed"] == 1
-    assert config["scenario_content"] == SCENARIO.read_text()
+    assert config["algo"]["name"] == "mappo_paper" and config["seed"] == 1
+    assert config["scenario_contents"] == {str(SCENARIO.resolve()): SCENARIO.read_text()}
     assert config["algo"]["ppo"]["minibatch_size"] == 32  # 4 minibatches as 8 x 128 / 256
 
     data = torch.load(run_dir / "checkpoint.pt", weights_only=True)
@@ -162,9 +162,9 @@ def test_process_vector_env_takes_per_env_reset_options() -> None:
 def test_resume_gives_the_uninterrupted_result_on_the_tiny_env(
         tiny_run: TrainResult, tmp_path: Path) -> None:
     run_dir = tmp_path / "run"
-    part = train(SCENARIO, "mappo", TINY_STEPS, run_dir=run_dir, stop_after=320, **TINY_RUN)
+    part = train(SCENARIO, "mappo_paper", TINY_STEPS, run_dir=run_dir, stop_after=320, **TINY_RUN)
     assert part.global_step == 384 and not part.finished
-    resumed = train(SCENARIO, "mappo", TINY_STEPS, run_dir=run_dir, resume=True, **TINY_RUN)
+    resumed = train(SCENARIO, "mappo_paper", TINY_STEPS, run_dir=run_dir, resume=True, **TINY_RUN)
     assert resumed.global_step == TINY_STEPS
     _same_parameters(tiny_run.run_dir, run_dir)
     assert _strip(resumed.metrics) == _strip(tiny_run.metrics)
@@ -177,11 +177,11 @@ def test_resume_gives_the_uninterrupted_result_on_the_twin(tmp_path: Path) -> No
     kw: dict[str, Any] = dict(seed=3, num_envs=2, num_steps=32, eval_every=64,
                               eval_episodes=2, plant="inprocess", prior_sizes=(400, 100, 5),
                               progress=False)
-    whole = train(SCENARIO, "mappo", 128, run_dir=tmp_path / "whole", **kw)
-    train(SCENARIO, "mappo", 128, run_dir=tmp_path / "part", stop_after=64, **kw)
+    whole = train(SCENARIO, "mappo_paper", 128, run_dir=tmp_path / "whole", **kw)
+    train(SCENARIO, "mappo_paper", 128, run_dir=tmp_path / "part", stop_after=64, **kw)
     state = torch.load(tmp_path / "part" / "checkpoint.pt", weights_only=True)
     assert any(s["actions"] for s in state["envs"]["replay"])  # mid-episode: a real replay
-    resumed = train(SCENARIO, "mappo", 128, run_dir=tmp_path / "part", resume=True, **kw)
+    resumed = train(SCENARIO, "mappo_paper", 128, run_dir=tmp_path / "part", resume=True, **kw)
     _same_parameters(tmp_path / "whole", tmp_path / "part")
     assert len(whole.metrics) == 2 and _strip(resumed.metrics) == _strip(whole.metrics)
     assert whole.evals[-1]["eval/final_offset_mm"] >= 0.0  # true pose of the twin
@@ -196,24 +196,25 @@ def test_a_corrupt_checkpoint_is_a_value_error_naming_the_file(
     path = run_dir / "checkpoint.pt"
     path.write_bytes(path.read_bytes()[:1000])  # truncated, as by a full disk
     with pytest.raises(ValueError, match=re.escape(str(path)) + ".*not a readable torch file"):
-        train(SCENARIO, "mappo", TINY_STEPS, run_dir=run_dir, resume=True, **TINY_RUN)
+        train(SCENARIO, "mappo_paper", TINY_STEPS, run_dir=run_dir, resume=True, **TINY_RUN)
     torch.save({"format": "something else"}, path)
     with pytest.raises(ValueError, match="not a training checkpoint"):
         load_checkpoint(path)
     with pytest.raises(ValueError, match="no such file"):
-        train(SCENARIO, "mappo", TINY_STEPS, run_dir=tmp_path / "new", resume=True, **TINY_RUN)
+        train(SCENARIO, "mappo_paper", TINY_STEPS, run_dir=tmp_path / "new", resume=True,
+              **TINY_RUN)
 
 
 def test_resume_refuses_other_settings_and_fresh_runs_refuse_a_used_folder(
         tiny_run: TrainResult) -> None:
     with pytest.raises(ValueError, match=r"checkpoint.pt.*seed = 1, this run asks for 2"):
-        train(SCENARIO, "mappo", TINY_STEPS, run_dir=tiny_run.run_dir, resume=True,
+        train(SCENARIO, "mappo_paper", TINY_STEPS, run_dir=tiny_run.run_dir, resume=True,
               **{**TINY_RUN, "seed": 2})
     with pytest.raises(ValueError, match="algorithm config"):
         train(SCENARIO, "ppo_tree", TINY_STEPS, run_dir=tiny_run.run_dir, resume=True,
               **TINY_RUN)
     with pytest.raises(ValueError, match=r"already holds checkpoint\.pt"):
-        train(SCENARIO, "mappo", TINY_STEPS, run_dir=tiny_run.run_dir, **TINY_RUN)
+        train(SCENARIO, "mappo_paper", TINY_STEPS, run_dir=tiny_run.run_dir, **TINY_RUN)
 
 
 def test_a_replay_that_does_not_reproduce_is_refused(tiny_run: TrainResult,
@@ -226,12 +227,12 @@ def test_a_replay_that_does_not_reproduce_is_refused(tiny_run: TrainResult,
     torch.save(data, path)
     # the run is finished, but the replay and its check come before the training loop
     with pytest.raises(ValueError, match=r"other observations than stored \(envs \[1\]\)"):
-        train(SCENARIO, "mappo", TINY_STEPS, run_dir=run_dir, resume=True, **TINY_RUN)
+        train(SCENARIO, "mappo_paper", TINY_STEPS, run_dir=run_dir, resume=True, **TINY_RUN)
 
 
 def test_bad_arguments_name_the_argument() -> None:
     with pytest.raises(ValueError, match="total_steps = 0: expected an integer >= 1"):
-        train(SCENARIO, "mappo", 0, **TINY_RUN)
+        train(SCENARIO, "mappo_paper", 0, **TINY_RUN)
     with pytest.raises(ValueError, match="algorithm 'dqn'"):
         train(SCENARIO, "dqn", 100, **TINY_RUN)
 

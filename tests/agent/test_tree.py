@@ -17,7 +17,7 @@ from agent.tree import (
     reachability,
     reachable_set,
 )
-from twin.env import TREE_PATHS
+from twin.actions import TREE_ACTIONS, TREE_PATHS
 
 # --- the bolt (paper section 5, result (17)) ----------------------------------------------
 
@@ -32,6 +32,8 @@ def test_bolt_tree_is_the_papers_F_in_tree_paths_order() -> None:
     assert children == {"a_x": {"M_y", "T_x"}, "a_y": {"M_x", "T_y"}}
     assert tree.paths() == TREE_PATHS
     assert len(tree.paths()) == 4  # reduced from the 6 primitive actions
+    # One leaf under each root per step: (M_y|T_x) x (M_x|T_y), the env's tree actions.
+    assert tree.actions_per_root() == TREE_ACTIONS
     assert tree.roots == ("a_x", "a_y")
     assert tree.leaves == ("M_x", "M_y", "T_x", "T_y")
     assert tree.cycles == ()

@@ -1,5 +1,5 @@
-"""The BoltPosture-v0 environment: Gymnasium contract, determinism, action maths, episode
-ends, and the FMU plant = in-process plant."""
+"""The BoltPosture-v1 environment: Gymnasium contract, determinism, action maths, the
+scale-free observation, acceptance, episode ends, several scenarios, FMU = in-process."""
 
 from __future__ import annotations
 
@@ -11,12 +11,23 @@ import numpy as np
 import pytest
 from gymnasium.utils.env_checker import check_env
 
-import twin  # noqa: F401  (registers BoltPosture-v0)
-from twin.env import TREE_PATHS, BoltPostureEnv, make_env
-from twin.policies import rule_action
-from twin.scenario import load_default_scenario
+import twin  # noqa: F401  (registers BoltPosture-v1)
+from twin.actions import ROTATE, TRANSLATE, TREE_ACTIONS
+from twin.controllers import geometric_action
+from twin.env import ENV_ID, BoltPostureEnv, make_env
+from twin.kinematics import Pose
+from twin.scenario import Scenario, load_default_scenario, load_scenario
 
 SCENARIO = load_default_scenario()
+
+
+def with_episode(scenario: Scenario, **episode: object) -> Scenario:
+    return scenario.model_copy(update={"episode": scenario.episode.model_copy(update=episode)})
+
+
+def noise_free(scenario: Scenario) -> Scenario:
+    return scenario.model_copy(update={"sensing": scenario.sensing.model_copy(
+        update={"vision_noise_mm": 0.0, "vision_noise_deg": 0.0})})
 
 
 @pytest.fixture(scope="module")
@@ -28,7 +39,7 @@ def fmu_env(fmu_dir):  # type: ignore[no-untyped-def]
 
 @pytest.mark.parametrize("action_type", ["tree", "flat", "shaft"])
 def test_check_env_passes_without_warnings(action_type: str) -> None:
-    env = BoltPostureEnv(action_type=action_type, plant="inprocess")
+    env = BoltPostureEnv(action_type=action_type, plant="inprocess", history=3)
     with warnings.catch_warnings():
         warnings.simplefilter("error")
         check_env(env, skip_render_check=True)
@@ -40,9 +51,9 @@ def test_check_env_on_the_fmu_plant(fmu_env: BoltPostureEnv) -> None:
         check_env(fmu_env, skip_render_check=True)
 
 
-def test_registered_with_the_scenario_horizon() -> None:
-    env = gym.make("BoltPosture-v0", plant="inprocess")
-    assert env.spec is not None and env.spec.max_episode_steps == SCENARIO.episode.max_steps
+def test_registered_without_a_wrapper_horizon() -> None:
+    env = gym.make(ENV_ID, plant="inprocess")
+    assert env.spec is not None and env.spec.max_episode_steps is None  # the env truncates
     env.close()
 
 
@@ -73,7 +84,8 @@ def test_fmu_plant_equals_in_process_plant(fmu_env: BoltPostureEnv) -> None:
         obs_f, _ = fmu_env.reset(seed=seed)
         inproc.reset(seed=seed)
         for _ in range(12):
-            action = rule_action(obs_f, SCENARIO)
+            action = geometric_action(fmu_env.layout.best_estimate(obs_f),
+                                      fmu_env.layout.context(obs_f))
             obs_f, _, term_f, trunc_f, info_f = fmu_env.step(action)
             _, _, term_i, trunc_i, info_i = inproc.step(action)
             # Servo: C FMU vs its Python reference; bolt: same model via FMI or not.
@@ -82,42 +94,127 @@ def test_fmu_plant_equals_in_process_plant(fmu_env: BoltPostureEnv) -> None:
             assert (term_f, trunc_f) == (term_i, trunc_i)
             if term_f or trunc_f:
                 break
+    inproc.close()
 
 
-def test_tree_actions_map_to_shaft_moves() -> None:
-    env = BoltPostureEnv(action_type="tree", plant="inprocess")
-    ep = SCENARIO.episode
-    lever = env.geometry.plate_thickness_mm + env.geometry.head_centre_height_mm
-    mag = np.array([0.5], np.float32)
-    assert TREE_PATHS[1] == ("a_x", "T_x")
-    np.testing.assert_allclose(env.shaft_move_mm({"path": 1, "magnitude": mag}),
-                               [0.5 * ep.max_shaft_move_mm, 0.0])
-    np.testing.assert_allclose(env.shaft_move_mm({"path": 3, "magnitude": -mag}),
-                               [0.0, -0.5 * ep.max_shaft_move_mm])
-    rot = lever * math.tan(math.radians(0.5 * ep.max_tilt_step_deg))
-    np.testing.assert_allclose(env.shaft_move_mm({"path": 0, "magnitude": mag}), [rot, 0.0])
-    np.testing.assert_allclose(env.shaft_move_mm({"path": 2, "magnitude": mag}), [0.0, rot])
+# --------------------------------------------------------------------------- actions
+def test_lever_tree_actions_map_to_lever_moves_per_root() -> None:
+    env = BoltPostureEnv(with_episode(SCENARIO, rotation_model="lever"), plant="inprocess")
+    env.reset(seed=0)
+    ep, lever = SCENARIO.episode, env.context.lever_mm
+    s, r = ep.max_shaft_move_mm, ep.max_tilt_step_deg
+    m = np.array([0.5, -0.25], np.float32)
+    rot = [lever * math.tan(math.radians(v * r)) for v in m]
+    assert TREE_ACTIONS[1] == ("M_y", "T_y")
+    np.testing.assert_allclose(env.shaft_move_mm({"path": 1, "magnitude": m}), [rot[0], m[1] * s],
+                               rtol=1e-6)
+    np.testing.assert_allclose(env.shaft_move_mm({"path": TRANSLATE, "magnitude": m}), m * s,
+                               rtol=1e-6)
+    np.testing.assert_allclose(env.shaft_move_mm({"path": ROTATE, "magnitude": m}),
+                               np.clip(rot, -s, s), rtol=1e-6)
     with pytest.raises(ValueError, match="path"):
-        env.shaft_move_mm({"path": 7, "magnitude": mag})
+        env.shaft_move_mm({"path": 7, "magnitude": m})
+
+
+def test_contact_tree_actions_use_the_model_on_the_estimate() -> None:
+    env = BoltPostureEnv(noise_free(SCENARIO), plant="inprocess")
+    env.reset(seed=0, options={"pose": (1.5, -0.5, 0.1, 0.2)})
+    kin, est = env.context.kinematics(), env.estimator.pose
+    assert est == pytest.approx((1.5, -0.5, 0.1, 0.2))  # noise off: the frame is the pose
+    s, r = SCENARIO.episode.max_shaft_move_mm, SCENARIO.episode.max_tilt_step_deg
+    m = np.array([-0.3, 0.1])
+    asked = np.array(kin.rotation_move(est, (m[0] * r, m[1] * r)))
+    scale = min(1.0, s / np.max(np.abs(asked)))  # one straight segment of the planned move
+    np.testing.assert_allclose(env.shaft_move_mm({"path": ROTATE, "magnitude": m}),
+                               asked * scale, rtol=1e-9)
+    np.testing.assert_allclose(env.shaft_move_mm({"path": TRANSLATE, "magnitude": m}),
+                               kin.translation_move(est, (m[0] * s, m[1] * s)), rtol=1e-9)
 
 
 def test_flat_action_is_the_sum_of_the_six_primitives() -> None:
-    env = BoltPostureEnv(action_type="flat", plant="inprocess")
-    ep = SCENARIO.episode
-    lever = env.geometry.plate_thickness_mm + env.geometry.head_centre_height_mm
+    env = BoltPostureEnv(with_episode(SCENARIO, rotation_model="lever"), action_type="flat",
+                         plant="inprocess")
+    env.reset(seed=0)
+    lever = env.context.lever_mm
     a = np.array([0.1, -0.2, 0.3, -0.4, 0.5, 0.6], np.float32)  # a_x a_y M_x M_y T_x T_y
-    s, r = ep.max_shaft_move_mm, ep.max_tilt_step_deg
+    s, r = SCENARIO.episode.max_shaft_move_mm, SCENARIO.episode.max_tilt_step_deg
     dx = 0.1 * s + lever * math.tan(math.radians(-0.4 * r)) + 0.5 * s
     dy = -0.2 * s + lever * math.tan(math.radians(0.3 * r)) + 0.6 * s
-    np.testing.assert_allclose(env.shaft_move_mm(a), [dx, dy], rtol=1e-6)
+    np.testing.assert_allclose(env.shaft_move_mm(a), np.clip([dx, dy], -s, s), rtol=1e-6)
 
 
+# --------------------------------------------------------------------------- observation
+def test_the_observation_is_scale_free_and_decodes() -> None:
+    pose = (1.0, -0.5, 0.3, -0.1)
+    for path in ("scenarios/default.yaml", "scenarios/m16_coarse_gasket.yaml"):
+        scenario = noise_free(load_scenario(path))
+        env = BoltPostureEnv(scenario, plant="inprocess", history=2)
+        c, t = env.geometry.radial_clearance_mm, env.geometry.max_tilt_deg
+        obs, _ = env.reset(seed=0, options={"pose": pose})
+        scaled = np.array([pose[0] / t, pose[1] / t, pose[2] / c, pose[3] / c])
+        np.testing.assert_allclose(obs[0:4], scaled, rtol=1e-6)  # the estimate
+        np.testing.assert_allclose(obs[8:12], scaled, rtol=1e-6)  # the newest frame
+        assert np.all(obs[12:20] == 0.0)  # no second frame, no move yet
+        assert env.layout.context(obs).clearance_mm == pytest.approx(c, rel=1e-6)
+        assert env.layout.best_estimate(obs) == pytest.approx(pose, rel=1e-5)
+        m = np.array([0.2, -0.1], np.float32)
+        obs, *_ = env.step({"path": TRANSLATE, "magnitude": m})
+        np.testing.assert_allclose(obs[12:16], scaled, rtol=1e-6)  # the older frame
+        np.testing.assert_allclose(obs[16:18], m, rtol=1e-5)  # the move / max move
+        assert np.all(obs[18:20] == 0.0)
+        env.close()
+
+
+def test_the_estimate_beats_the_raw_frame() -> None:
+    env = BoltPostureEnv(SCENARIO, plant="inprocess")
+    raw, est = [], []
+    for seed in range(6):
+        obs, info = env.reset(seed=seed)
+        done = False
+        while not done:
+            obs, _, term, trunc, info = env.step(geometric_action(
+                env.layout.best_estimate(obs), env.layout.context(obs)))
+            done = term or trunc
+            raw.append(np.abs(np.subtract(info["frame"], info["pose"]))[2:])
+            est.append(np.abs(np.subtract(info["estimate"], info["pose"]))[2:])
+    assert np.mean(est) < 0.7 * np.mean(raw)
+    env.close()
+
+
+# --------------------------------------------------------------------------- episode ends
 def test_an_upright_centred_bolt_succeeds_at_once() -> None:
     env = BoltPostureEnv(action_type="shaft", plant="inprocess")
     env.reset(seed=0, options={"pose": (0.05, -0.05, 0.05, 0.02)})
     _, reward, terminated, truncated, info = env.step(np.zeros(2, np.float32))
     assert terminated and not truncated and info["success"] and info["failure"] is None
     assert -0.01 < reward <= 0.0  # adaptive reward: ~0 at the goal
+
+
+def test_measured_acceptance_waits_for_the_estimate() -> None:
+    scenario = with_episode(SCENARIO, acceptance="measured")
+    env = BoltPostureEnv(scenario, action_type="shaft", plant="inprocess")
+    env.reset(seed=0, options={"pose": (0.0, 0.0, 0.02, 0.0)})  # in tolerance from the start
+    steps, done, info = 0, False, {}
+    while not done:
+        _, _, terminated, truncated, info = env.step(np.zeros(2, np.float32))
+        steps += 1
+        done = terminated or truncated
+    # One frame has sigma 0.1 mm: 0.02 + 2 x 0.1 > 0.15, so it takes several frames.
+    assert info["accepted"] and info["success"] and steps >= 3
+    sd = info["estimate_sd"]
+    assert math.hypot(*info["estimate"][2:]) + 2.0 * max(sd[2], sd[3]) <= 0.15
+
+
+def test_a_false_accept_is_a_failure_of_its_own() -> None:
+    scenario = with_episode(noise_free(SCENARIO), acceptance="measured")
+    scenario = scenario.model_copy(update={"sensing": scenario.sensing.model_copy(
+        update={"vision_bias_mm": 0.2})})  # a camera off by 0.2 mm: the station is fooled
+    env = BoltPostureEnv(scenario, action_type="shaft", plant="inprocess")
+    env.reset(seed=0, options={"pose": (0.0, 0.0, -0.2, -0.2)})  # seen as (0, 0)
+    _, reward, terminated, _, info = env.step(np.zeros(2, np.float32))
+    assert terminated and info["accepted"] and not info["success"]
+    assert info["failure"] == "false_accept"
+    assert reward < -SCENARIO.episode.max_steps + 2  # as costly as any failure
 
 
 def test_pushing_into_the_wall_jams() -> None:
@@ -132,27 +229,39 @@ def test_pushing_into_the_wall_jams() -> None:
     assert reward < -SCENARIO.episode.max_steps + 10  # failing costs the remaining steps
 
 
-def test_time_limit_truncates() -> None:
-    env = make_env(action_type="shaft", plant="inprocess")
+def test_the_env_truncates_at_max_steps_itself() -> None:
+    env = BoltPostureEnv(with_episode(SCENARIO, max_steps=7), action_type="shaft",
+                         plant="inprocess")
     env.reset(seed=1, options={"pose": (1.0, 0.5, 0.1, 0.1)})
-    steps = 0
-    for _ in range(SCENARIO.episode.max_steps + 1):
+    steps, truncated = 0, False
+    while not truncated:
         _, _, terminated, truncated, _ = env.step(np.zeros(2, np.float32))
         steps += 1
         assert not terminated
-        if truncated:
-            break
-    assert truncated and steps == SCENARIO.episode.max_steps
+    assert steps == 7
     env.close()
 
 
 def test_reward_mechanism_by_name() -> None:
-    scenario = SCENARIO.model_copy(update={"episode": SCENARIO.episode.model_copy(
-        update={"reward": "sparse"})})
-    env = BoltPostureEnv(scenario, action_type="shaft", plant="inprocess")
+    env = BoltPostureEnv(with_episode(SCENARIO, reward="sparse"), action_type="shaft",
+                         plant="inprocess")
     env.reset(seed=0, options={"pose": (1.0, 0.0, -0.2, 0.0)})
     _, reward, terminated, _, _ = env.step(np.zeros(2, np.float32))
     assert reward == 0.0 and not terminated
+
+
+# --------------------------------------------------------------------------- scenarios
+def test_one_env_draws_every_scenario_and_can_be_told_which() -> None:
+    paths = ["scenarios/default.yaml", "scenarios/m8_fine.yaml", "scenarios/m16_coarse_gasket.yaml"]
+    env = make_env(paths, plant="inprocess")
+    seen = {env.reset(seed=seed)[1]["scenario_index"] for seed in range(20)}
+    assert seen == {0, 1, 2}
+    obs, info = env.reset(seed=0, options={"scenario": 2})
+    assert info["scenario"] == "m16-coarse-gasket" and obs.shape == env.observation_space.shape
+    assert env.unwrapped.max_steps == 50
+    with pytest.raises(ValueError, match="scenario"):
+        env.reset(options={"scenario": 3})
+    env.close()
 
 
 def test_bad_arguments_get_clear_errors() -> None:
@@ -160,8 +269,16 @@ def test_bad_arguments_get_clear_errors() -> None:
         BoltPostureEnv(action_type="joystick", plant="inprocess")  # type: ignore[arg-type]
     with pytest.raises(ValueError, match="plant"):
         BoltPostureEnv(plant="abacus")  # type: ignore[arg-type]
+    with pytest.raises(ValueError, match="history"):
+        BoltPostureEnv(plant="inprocess", history=0)
+    with pytest.raises(ValueError, match="at least one"):
+        BoltPostureEnv([], plant="inprocess")
     env = BoltPostureEnv(plant="inprocess")
     with pytest.raises(ValueError, match="hole wall"):
         env.reset(options={"pose": (4.0, 0.0, 0.0, 0.0)})
     with pytest.raises(RuntimeError, match="before reset"):
-        BoltPostureEnv(plant="inprocess").step({"path": 0, "magnitude": np.zeros(1)})
+        BoltPostureEnv(plant="inprocess").step({"path": 0, "magnitude": np.zeros(2)})
+    env.reset(seed=0)
+    with pytest.raises(ValueError, match="magnitude"):
+        env.step({"path": 0, "magnitude": np.zeros(1)})
+    assert Pose(*env.estimator.pose)  # still usable

@@ -9,8 +9,8 @@ import pandas as pd
 import pytest
 
 from twin.cli import main as cli
+from twin.controllers import control
 from twin.env import BoltPostureEnv
-from twin.policies import rule_action
 from twin.scenario import ScenarioError, load_default_scenario, load_scenario
 
 LIBRARY = sorted((Path(__file__).resolve().parents[2] / "scenarios").glob("*.yaml"))
@@ -31,7 +31,7 @@ def test_each_scenario_loads_and_runs_an_episode(path: Path) -> None:
     obs, info = env.reset(seed=0)
     assert scenario.geometry().pose_is_feasible(*info["pose"])
     for _ in range(5):
-        obs, _, terminated, truncated, info = env.step(rule_action(obs, scenario))
+        obs, _, terminated, truncated, info = env.step(control("rule", obs, env.layout))
         assert info["failure"] is None
         if terminated or truncated:
             break
@@ -137,13 +137,13 @@ def test_vision_bias_and_dropout() -> None:
     env = BoltPostureEnv(base.model_copy(update={"sensing": sensing}), action_type="shaft",
                          plant="inprocess")
     obs, info = env.reset(seed=0, options={"pose": (1.0, 0.0, 0.3, 0.0)})
-    assert obs[3] == pytest.approx(0.35, abs=1e-6)  # s_x + bias, no noise
+    assert env.layout.last_frame(obs)[2] == pytest.approx(0.35, abs=1e-6)  # s_x + bias
     dropped = 0
     for _ in range(12):
         new, _, _, _, info = env.step(np.array([-0.2, 0.0], np.float32))
         if info["vision_dropout"]:
             dropped += 1
-            np.testing.assert_array_equal(new, obs)  # the stale frame again
+            np.testing.assert_array_equal(new[8:12], obs[8:12])  # the stale frame again
         obs = new
     assert 2 <= dropped <= 10
 
@@ -166,4 +166,4 @@ def test_socket_cap_screw_from_iso_4762(tmp_path: Path) -> None:
         10.0, 15.33, 10.5)
     env = BoltPostureEnv(load_scenario(path), plant="inprocess")
     obs, _ = env.reset(seed=0)
-    env.step(rule_action(obs, env.scenario))
+    env.step(control("rule", obs, env.layout))

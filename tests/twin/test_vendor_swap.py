@@ -11,9 +11,9 @@ import numpy as np
 import pytest
 
 from twin.cli import main as cli
+from twin.controllers import control
 from twin.env import BoltPostureEnv
 from twin.fmu import CoSimFMU
-from twin.policies import rule_action
 from twin.scenario import load_default_scenario, load_scenario
 from twin.vector import ProcessVectorEnv
 
@@ -25,7 +25,7 @@ def episode(env: BoltPostureEnv, seed: int) -> tuple[list[tuple[float, ...]], di
     obs, info = env.reset(seed=seed)
     poses = []
     for _ in range(env.scenario.episode.max_steps):
-        obs, _, terminated, truncated, info = env.step(rule_action(obs, env.scenario))
+        obs, _, terminated, truncated, info = env.step(control("rule", obs, env.layout))
         poses.append(info["pose"])
         if terminated or truncated:
             break
@@ -101,7 +101,7 @@ def test_fmu_faults_truncate_the_episode_with_a_reason(fmu_dir: Path, kind: int,
     env.reset(seed=0)
     steps = 0
     for _ in range(5):
-        _, _, terminated, truncated, info = env.step({"path": 1, "magnitude": [0.1]})
+        _, _, terminated, truncated, info = env.step({"path": 1, "magnitude": [0.1, 0.1]})
         steps += 1
         if truncated:
             break
@@ -119,7 +119,7 @@ def test_a_worker_whose_fmu_aborts_is_replaced(fmu_dir: Path) -> None:
     envs = ProcessVectorEnv([functools.partial(make_crashing_env, fmu)] * 2)
     try:
         envs.reset(seed=0)
-        action = {"path": np.array([1, 3]), "magnitude": np.array([[0.1], [0.1]], np.float32)}
+        action = {"path": np.array([1, 3]), "magnitude": np.full((2, 2), 0.1, np.float32)}
         for _ in range(3):
             _, _, _, truncated, infos = envs.step(action)
         assert truncated.all() and envs.restarts == [1, 1]

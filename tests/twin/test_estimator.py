@@ -1,0 +1,63 @@
+"""The station's Kalman filter: noise-free it is the frame, still it averages, the moves
+shift it, a lost frame is skipped, and a pivot pins the offset across the wall."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from twin.estimator import PoseEstimator
+from twin.kinematics import JointKinematics, Pose
+
+KIN = JointKinematics(clearance_mm=0.75, lever_mm=24.0, top_lever_mm=4.0)
+
+
+def test_noise_free_frames_are_taken_as_they_are() -> None:
+    est = PoseEstimator(KIN, sigma_deg=0.0, sigma_mm=0.0)
+    est.reset(Pose(1.0, -0.5, 0.2, 0.1))
+    est.update((0.1, 0.0), Pose(1.0, -0.5, 0.3, 0.1))
+    assert est.pose == pytest.approx((1.0, -0.5, 0.3, 0.1), abs=1e-9)
+
+
+def test_a_still_bolt_is_averaged_down_as_one_over_root_n() -> None:
+    rng = np.random.default_rng(0)
+    errors = []
+    for _ in range(300):
+        est = PoseEstimator(KIN, sigma_deg=0.05, sigma_mm=0.1)
+        truth = np.array([0.5, 0.2, 0.1, -0.1])
+        est.reset(Pose(*(truth + rng.normal(0, [0.05, 0.05, 0.1, 0.1]))))
+        for _ in range(8):
+            est.update((0.0, 0.0), Pose(*(truth + rng.normal(0, [0.05, 0.05, 0.1, 0.1]))))
+        errors.append(est.x - truth)
+    sd = np.std(errors, axis=0)
+    # Nine frames: 0.1 / 3 = 0.033 mm (plus the small model-error floor).
+    assert sd[2] == pytest.approx(0.1 / 3, rel=0.2) and sd[3] == pytest.approx(0.1 / 3, rel=0.2)
+    assert est.sigma[2] == pytest.approx(sd[2], rel=0.25)  # its own deviation is honest
+
+
+def test_moves_shift_the_estimate_and_lost_frames_are_skipped() -> None:
+    est = PoseEstimator(KIN, sigma_deg=0.05, sigma_mm=0.1)
+    est.reset(Pose(0.0, 0.0, 0.0, 0.0))
+    before = est.sigma.copy()
+    est.update((0.3, -0.2), None)  # a translation, frame lost: the model alone
+    assert est.pose == pytest.approx((0.0, 0.0, 0.3, -0.2), abs=1e-9)
+    assert np.all(est.sigma >= before) and est.frames == 1
+
+
+def test_after_a_pivot_the_offset_across_the_wall_is_known_better() -> None:
+    # Bolt tilted 2 deg, bottom crossing at the -x wall; pushed on, it pivots. The wall
+    # constraint ties s_x to the (precise) tilt, so s_x's deviation drops below what the
+    # same two frames give a bolt that moved freely.
+    def sd_after(pose: Pose, move: tuple[float, float]) -> float:
+        est = PoseEstimator(KIN, sigma_deg=0.01, sigma_mm=0.1)
+        est.reset(pose)
+        est.update(move, KIN.predict(pose, move).pose)
+        return float(est.sigma[2])
+
+    tan0 = math.tan(math.radians(2.0))
+    at_wall = Pose(2.0, 0.0, -0.75 + KIN.lever_mm * tan0, 0.0)
+    free = Pose(0.0, 0.0, 0.0, 0.0)
+    assert KIN.predict(at_wall, (-0.1, 0.0)).contact == "bottom"
+    assert sd_after(at_wall, (-0.1, 0.0)) < 0.8 * sd_after(free, (-0.1, 0.0))

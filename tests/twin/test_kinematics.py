@@ -1,0 +1,182 @@
+"""The contact-aware joint model: its geometry by hand, and against the Exudyn twin."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from twin.env import BEARING_GAP_MM, BoltPostureEnv
+from twin.geometry import JointGeometry
+from twin.kinematics import JointKinematics, Pose
+from twin.scenario import Scenario, load_default_scenario, load_scenario
+
+KIN = JointKinematics(clearance_mm=0.75, lever_mm=24.0, top_lever_mm=4.0)
+T = KIN.lever_mm - KIN.top_lever_mm  # plate thickness
+
+
+def tilt_deg(tan: float) -> float:
+    return math.degrees(math.atan(tan))
+
+
+def test_levers_from_the_geometry() -> None:
+    geo = JointGeometry.iso()  # M12: k = 7.5, plate 20, no washer
+    kin = JointKinematics.from_geometry(geo, bearing_gap_mm=0.01)
+    assert kin.clearance_mm == pytest.approx(0.75)
+    assert kin.top_lever_mm == pytest.approx(3.75 + 0.01)
+    assert kin.lever_mm == pytest.approx(20.0 + 3.75 + 0.01)
+    assert tilt_deg(kin.max_tilt_tan) == pytest.approx(geo.max_tilt_deg)
+
+
+def test_a_free_bolt_translates() -> None:
+    pose = Pose(1.0, 0.0, 0.3, 0.0)  # bottom crossing at 0.3 - 24 tan(1 deg) = -0.119 mm
+    motion = KIN.predict(pose, (-0.2, 0.1))
+    assert motion.contact == "none" and not motion.wedged
+    assert motion.pose == pytest.approx((1.0, 0.0, 0.1, 0.1))
+
+
+def test_a_push_straight_at_the_wall_pivots_about_the_bottom_edge() -> None:
+    tan0 = math.tan(math.radians(2.0))
+    pose = Pose(2.0, 0.0, -0.75 + KIN.lever_mm * tan0, 0.0)  # bottom crossing on the -x wall
+    motion = KIN.predict(pose, (-0.4, 0.0))
+    assert motion.contact == "bottom"
+    # The bottom crossing stays at -c: tan(theta) = (s_x + c) / L.
+    assert math.tan(math.radians(motion.pose[0])) == pytest.approx(tan0 - 0.4 / KIN.lever_mm)
+    assert motion.pose[1] == pytest.approx(0.0)
+
+
+def test_the_approach_is_a_translation_then_the_pivot() -> None:
+    pose = Pose(1.5, 0.0, 0.0, 0.0)
+    bottom, _ = KIN.crossings(pose)
+    approach = bottom[0] + 0.75  # distance of the bottom crossing to the -x wall
+    motion = KIN.predict(pose, (-(approach + 0.3), 0.0))
+    expected = math.tan(math.radians(1.5)) - 0.3 / KIN.lever_mm
+    assert math.tan(math.radians(motion.pose[0])) == pytest.approx(expected)
+
+
+def test_a_push_along_the_wall_slides_with_the_closed_form_angle() -> None:
+    # Bottom crossing on the -x wall (angle pi), head pushed along +y (psi = pi/2): the
+    # crossing is held on the circle, tan((phi - psi)/2) = tan((phi0 - psi)/2) exp(-s/c).
+    tan0 = math.tan(math.radians(1.0))
+    pose = Pose(1.0, 0.0, -0.75 + KIN.lever_mm * tan0, 0.0)
+    motion = KIN.predict(pose, (0.0, 0.3))
+    assert motion.contact == "bottom"
+    psi, s, c = math.pi / 2, 0.3, 0.75
+    phi = psi + 2 * math.atan(math.tan((math.pi - psi) / 2) * math.exp(-s / c))
+    bottom = (c * math.cos(phi), c * math.sin(phi))
+    tan_x = (motion.pose[2] - bottom[0]) / KIN.lever_mm
+    tan_y = (motion.pose[3] - bottom[1]) / KIN.lever_mm
+    assert math.tan(math.radians(motion.pose[0])) == pytest.approx(tan_x, abs=1e-9)
+    assert math.tan(math.radians(motion.pose[1])) == pytest.approx(tan_y, abs=1e-9)
+    assert abs(motion.pose[1]) < 0.2 * 0.3 / KIN.lever_mm * 180 / math.pi  # mostly a slide
+
+
+def test_an_upright_bolt_pushed_out_at_the_wall_tips_about_the_top_edge() -> None:
+    motion = KIN.predict(Pose(0.0, 0.0, 0.75, 0.0), (0.01, 0.0))
+    assert motion.contact == "top" and not motion.wedged
+    # Top crossing held at +c: the head moved 0.01 mm past it on the short lever.
+    assert math.tan(math.radians(motion.pose[0])) == pytest.approx(0.01 / KIN.top_lever_mm)
+
+
+def test_a_bolt_at_its_largest_tilt_is_wedged() -> None:
+    tan = 0.999 * KIN.max_tilt_tan
+    head = -0.749 + KIN.lever_mm * tan  # bottom just off -c, top just off +c
+    motion = KIN.predict(Pose(tilt_deg(tan), 0.0, head, 0.0), (0.3, 0.0))
+    assert motion.wedged
+    assert KIN.wall_gap_mm(motion.pose) == pytest.approx(0.0, abs=1e-6)
+
+
+@pytest.mark.parametrize("seed", range(5))
+def test_the_rotation_move_gives_the_asked_tilt_in_the_model(seed: int) -> None:
+    rng = np.random.default_rng(seed)
+    geo = JointGeometry.iso()
+    for _ in range(20):
+        pose = Pose(*rng.uniform([-3, -3, -0.7, -0.7], [3, 3, 0.7, 0.7]))
+        if not geo.pose_is_feasible(*pose, margin_mm=0.01):
+            continue
+        ask = (-pose[0] * 0.8, -pose[1] * 0.8)
+        motion = KIN.predict(pose, KIN.rotation_move(pose, ask))
+        assert motion.pose[0] - pose[0] == pytest.approx(ask[0], abs=2e-3)
+        assert motion.pose[1] - pose[1] == pytest.approx(ask[1], abs=2e-3)
+
+
+def test_one_axis_rotation_moves_only_that_axis() -> None:
+    pose = Pose(1.5, -1.0, 0.2, -0.1)
+    move = KIN.rotation_move(pose, (-1.0, 0.0), axes="x", other_mm=0.05)
+    assert move[1] == 0.05
+    assert KIN.predict(pose, move).pose[0] == pytest.approx(0.5, abs=2e-3)
+    with pytest.raises(ValueError, match="axes"):
+        KIN.rotation_move(pose, (1.0, 0.0), axes="z")
+
+
+def test_the_translation_move_stops_short_of_the_wall() -> None:
+    pose = Pose(0.0, 0.0, 0.5, 0.0)
+    move = KIN.translation_move(pose, (0.6, 0.0))
+    assert move == pytest.approx((0.75 - 0.02 - 0.5, 0.0))
+    assert KIN.predict(pose, move).contact == "none"
+    assert KIN.translation_move(pose, (-0.6, 0.0)) == pytest.approx((-0.6, 0.0))
+
+
+def test_bad_models_are_refused() -> None:
+    with pytest.raises(ValueError, match="clearance"):
+        JointKinematics(0.0, 20.0, 3.0)
+    with pytest.raises(ValueError, match="lever"):
+        JointKinematics(0.5, 3.0, 20.0)
+
+
+# --------------------------------------------------------------------------- the twin
+def long_step(scenario: Scenario) -> Scenario:
+    """Noise off, one env step long enough for any single planned move."""
+    return scenario.model_copy(update={
+        "sensing": scenario.sensing.model_copy(update={"vision_noise_mm": 0.0,
+                                                       "vision_noise_deg": 0.0}),
+        "episode": scenario.episode.model_copy(update={"max_shaft_move_mm": 3.0,
+                                                       "step_time_s": 0.25})})
+
+
+def feasible_poses(geo: JointGeometry, rng: np.random.Generator, n: int,
+                   min_tilt: float = 0.4) -> list[Pose]:
+    """Poses across the feasible set: every third one with the bottom crossing at the wall."""
+    kin = JointKinematics.from_geometry(geo, BEARING_GAP_MM)
+    c, t = geo.radial_clearance_mm, geo.max_tilt_deg
+    out: list[Pose] = []
+    while len(out) < n:
+        pose = Pose(*rng.uniform([-t, -t, -c, -c], [t, t, c, c]))
+        if len(out) % 3 == 2:  # slide the head until the bottom crossing touches the wall
+            bottom, _ = kin.crossings(pose)
+            scale = (c - 0.005) / max(math.hypot(*bottom), 1e-9)
+            pose = Pose(pose[0], pose[1], pose[2] + bottom[0] * (scale - 1),
+                        pose[3] + bottom[1] * (scale - 1))
+        if geo.pose_is_feasible(*pose, margin_mm=0.002) and math.hypot(*pose[:2]) > min_tilt:
+            out.append(pose)
+    return out
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", ["default", "m8_fine", "m16_coarse_gasket"])
+def test_against_the_twin_rotation_within_15_percent_translation_below_0_1_deg(
+        name: str) -> None:
+    path = f"scenarios/{name}.yaml"
+    scenario = long_step(load_default_scenario() if name == "default" else load_scenario(path))
+    env = BoltPostureEnv(scenario, action_type="shaft", plant="inprocess")
+    kin = env.context.kinematics()  # friction and the stage's path from the scenario
+    rng = np.random.default_rng(7)
+    worst_rotation, worst_translation = 0.0, 0.0
+    for pose in feasible_poses(env.geometry, rng, 24):
+        ask = -rng.uniform(0.3, 1.0) * np.array(pose[:2])
+        move = np.array(kin.rotation_move(pose, tuple(ask)))
+        env.reset(options={"pose": pose})
+        _, _, _, _, info = env.step((move / 3.0).astype(np.float32))
+        got = np.array(info["pose"][:2]) - pose[:2]
+        worst_rotation = max(worst_rotation, float(np.linalg.norm(got - ask)
+                                                   / np.linalg.norm(ask)))
+        offset = rng.uniform(-0.8, 0.8, 2) * env.geometry.radial_clearance_mm
+        move = np.array(kin.translation_move(pose, tuple(offset)))
+        env.reset(options={"pose": pose})
+        _, _, _, _, info = env.step((move / 3.0).astype(np.float32))
+        worst_translation = max(worst_translation, float(np.max(np.abs(
+            np.array(info["pose"][:2]) - pose[:2]))))
+    env.close()
+    assert worst_rotation < 0.15
+    assert worst_translation < 0.1
