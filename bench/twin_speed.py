@@ -5,12 +5,14 @@ training throughput on top of it.
                                          [--out bench/results/twin_speed.json]
 
 Both plants run the same episodes (same seeds, same policy) interleaved in one process,
-so the ratio is measured side by side. Two workloads: the prior-knowledge ``rule``
-policy (what a station does: mostly smooth moves, some wall contact) and uniform
-``random`` actions (hard pushes, frequent jams). The per-layer split times the servo
-(FMU calls, or the Python reference model in-process), the Exudyn model (its steps and
-its output computation) and the rest of the bolt FMU's calls (the pythonfmu/FMPy
-wrapper); "env + master" is what remains of ``env.step``.
+so the ratio is measured side by side. Three workloads: the prior-knowledge ``rule``
+policy (the headline), the contact-aware ``geometric`` controller (what a station does:
+pivots at the wall, translations) and uniform ``random`` tree actions (hard pushes). The
+per-layer split times the servo (FMU calls, or the Python reference model in-process), the
+Exudyn model (its steps and its output computation), the rest of the bolt FMU's calls (the
+pythonfmu/FMPy wrapper), the contact-aware joint model that turns rotation and
+translation actions into shaft moves, the station's Kalman filter; "env + master" is what
+remains of ``env.step``.
 
 Training: ``bolttwin train`` (``agent.train.train``) with MAPPO on the default scenario,
 2 env processes, no evaluation, for ``--train-steps`` env steps in a temporary run folder:
@@ -36,8 +38,10 @@ import numpy as np
 
 import twin  # noqa: F401
 from twin import bolt_model, servo
+from twin.controllers import control
 from twin.env import BoltPostureEnv
-from twin.policies import rule_action
+from twin.estimator import PoseEstimator
+from twin.kinematics import JointKinematics
 from twin.scenario import default_scenario_path
 
 OUT = Path(__file__).resolve().parent / "results" / "twin_speed.json"
@@ -72,10 +76,10 @@ def instrument(env: BoltPostureEnv, timers: Timers) -> None:
 
 def policy_for(workload: str, env: BoltPostureEnv, rng: np.random.Generator
                ) -> Callable[[np.ndarray], Any]:
-    if workload == "rule":
-        return lambda obs: rule_action(obs, env.scenario)
+    if workload in ("rule", "geometric"):
+        return lambda obs: control(workload, obs, env.layout)
     return lambda obs: {"path": int(rng.integers(4)),
-                        "magnitude": rng.uniform(-1, 1, 1).astype(np.float32)}
+                        "magnitude": rng.uniform(-1, 1, 2).astype(np.float32)}
 
 
 def run_episode(env: BoltPostureEnv, workload: str, seed: int, stats: dict[str, float],
@@ -89,7 +93,7 @@ def run_episode(env: BoltPostureEnv, workload: str, seed: int, stats: dict[str, 
     timers.total.clear()
     timers.total.update(outside_steps)
     stats["resets"] += 1
-    for _ in range(env.scenario.episode.max_steps):
+    while True:  # the env ends every episode
         action = policy(obs)
         t0 = time.perf_counter()
         obs, _, terminated, truncated, info = env.step(action)
@@ -105,7 +109,10 @@ def class_timers(timers: Timers) -> Callable[[], None]:
     bolt model included: pythonfmu runs it in this interpreter). Returns the undo."""
     targets = [(bolt_model.BoltModel, "advance_to", "exudyn_model"),
                (bolt_model.BoltModel, "_compute_outputs", "exudyn_model"),
-               (servo.ServoXY, "step", "servo_model")]
+               (servo.ServoXY, "step", "servo_model"),
+               (JointKinematics, "rotation_move", "joint_model"),
+               (JointKinematics, "translation_move", "joint_model"),
+               (PoseEstimator, "update", "estimator")]
     originals = [getattr(cls, attr) for cls, attr, _ in targets]
     for (cls, attr, name), fn in zip(targets, originals, strict=True):
         setattr(cls, attr, timers.wrap(name, fn))
@@ -140,6 +147,8 @@ def measure(workload: str, episodes: int) -> dict[str, Any]:
                       "bolt_fmu_wrapper": per["bolt_fmu"] - per["exudyn_model"]}
         else:
             layers = {"servo_model": per["servo_model"], "exudyn_model": per["exudyn_model"]}
+        layers["joint_model"] = per.get("joint_model", 0.0)  # the actions' contact model
+        layers["estimator"] = per.get("estimator", 0.0)  # the station's Kalman filter
         layers["env_and_master"] = 1e6 * st["step_s"] / n - sum(layers.values())
         out[kind] = {"env_steps_per_s": n / st["step_s"], "steps": int(n),
                      "episodes": int(st["resets"]), "success_rate": st["success"] / st["resets"],
@@ -173,7 +182,7 @@ def main() -> None:
     parser.add_argument("--out", type=Path, default=OUT)
     args = parser.parse_args()
     load_before = os.getloadavg()[0]
-    results = {w: measure(w, args.episodes) for w in ("rule", "random")}
+    results = {w: measure(w, args.episodes) for w in ("rule", "geometric", "random")}
     training = measure_training(args.train_steps) if args.train_steps > 0 else None
     rule = results["rule"]
     summary = {
@@ -185,6 +194,7 @@ def main() -> None:
         "layers_us_per_step_fmu": rule["fmu"]["layers_us_per_step"],
         "layers_us_per_step_inprocess": rule["inprocess"]["layers_us_per_step"],
         "env_steps_per_s_fmu_random": results["random"]["fmu"]["env_steps_per_s"],
+        "env_steps_per_s_fmu_geometric": results["geometric"]["fmu"]["env_steps_per_s"],
         "train_env_steps_per_s": None if training is None else training["env_steps_per_s"],
         "train_agent_share": None if training is None else training["agent_share"],
         "headline_workload": "rule",
@@ -198,15 +208,15 @@ def main() -> None:
     }
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps(summary, indent=2) + "\n")
-    print(f"{'workload':8} {'plant':10} {'steps/s':>8} {'reset ms':>9} {'success':>8}  "
+    print(f"{'workload':9} {'plant':10} {'steps/s':>8} {'reset ms':>9} {'success':>8}  "
           "layers (us/step)")
     for w, res in results.items():
         for kind in ("fmu", "inprocess"):
             r = res[kind]
             layers = ", ".join(f"{k} {v:.0f}" for k, v in r["layers_us_per_step"].items())
-            print(f"{w:8} {kind:10} {r['env_steps_per_s']:8.1f} {1e3 * r['reset_s']:9.2f} "
+            print(f"{w:9} {kind:10} {r['env_steps_per_s']:8.1f} {1e3 * r['reset_s']:9.2f} "
                   f"{r['success_rate']:8.2f}  {layers}")
-        print(f"{w:8} overhead_ratio (inprocess/fmu) = {res['overhead_ratio']:.3f}")
+        print(f"{w:9} overhead_ratio (inprocess/fmu) = {res['overhead_ratio']:.3f}")
     if training is not None:
         print(f"training (MAPPO, {training['num_envs']} env processes, {training['env_steps']} "
               f"steps): {training['env_steps_per_s']:.0f} env steps/s, agent "
