@@ -9,9 +9,9 @@ context (``twin.observation``); neither sees the true pose.
   tolerance, else translate (``T_x``) by ``-s_x``; ``a_y`` likewise.
 * ``geometric_action``: the contact-aware controller: while a tilt exceeds the threshold,
   rotate both tilts to upright at once (``ROTATE``; the environment's contact model turns
-  that into "approach the wall along the tilt change, pivot about the hole edge"), aiming
-  ``overshoot`` times the socket's spring-back past upright, so the bolt stands upright
-  once it leaves the wall; then translate to the centre (``TRANSLATE``).
+  that into "approach the wall along the tilt change, pivot about the hole edge"; an
+  optional ``overshoot`` of the socket's spring-back past upright), then translate to the
+  centre (``TRANSLATE``).
 """
 
 from __future__ import annotations
@@ -27,11 +27,14 @@ from twin.observation import JointContext, ObservationLayout
 
 #: Rotate while a tilt exceeds this share of the tilt tolerance (both controllers).
 TILT_THRESHOLD = 0.5
-#: The geometric controller's threshold (0.7; tuned with OVERSHOOT on training seeds 5000-5039
-#: of the six shipped scenarios, never the evaluation seeds).
+#: The geometric controller's threshold. Chosen with OVERSHOOT on training seeds 5000-5079 of
+#: the six shipped scenarios (never an evaluation seed): thresholds 0.7-0.9 and overshoots
+#: 0-1 gave 4.67-4.85 mean moves, within the noise; 0.7 without overshoot had no failure.
 GEOMETRIC_THRESHOLD = 0.7
-#: Multiple of the socket's spring-back that the geometric controller over-rotates by.
-OVERSHOOT = 1.0
+#: Multiple of the socket's spring-back (~0.2 deg when the bolt leaves the wall) that the
+#: geometric controller over-rotates by. 0: past upright at the wall the bolt can only tip
+#: about the top edge, whose short lever (the head's height) makes the overshoot imprecise.
+OVERSHOOT = 0.0
 
 
 def _magnitudes(values: tuple[float, float], scale: float, uniform: bool) -> np.ndarray:

@@ -1,0 +1,123 @@
+"""One policy for every joint: MAPPO trained on the whole shipped library, judged on every
+shipped scenario and on joints it never saw, against the ``rule`` and ``geometric``
+controllers on the same episodes.
+
+    .venv/bin/python bench/library.py [--steps 300000] [--seed 0] [--envs 8]
+                                      [--episodes 200] [--plant fmu]
+
+Training: ``bolttwin train --scenario 'scenarios/*.yaml' --algo mappo`` (each episode
+draws one of the shipped scenarios), resumed from its checkpoint if interrupted, in
+``runs/bench-library/mappo-s<seed>``. Evaluation: ``bolttwin evaluate`` of the trained
+policy, ``rule`` and ``geometric`` on every shipped scenario and on the held-out joints of
+``scenarios/heldout/`` (never trained on), ``--episodes`` episodes each with seeds 0..N-1
+(the same episodes for every policy; disjoint from the training seeds), resumable.
+
+Writes ``bench/results/library.json``::
+
+    {"scenarios": {NAME: {"mappo_library": {"success_rate", "mean_moves", "jam_rate",
+                                            "episodes"}, "rule": {...}, "geometric": {...}}},
+     "heldout": {NAME: {...}}, "budget_steps", "seeds", "train": {...}, "command"}
+
+and prints the table.
+"""
+
+from __future__ import annotations
+
+import argparse
+import glob
+import json
+from pathlib import Path
+from typing import Any
+
+import pandas as pd
+
+ROOT = Path(__file__).resolve().parents[1]
+OUT = ROOT / "bench" / "results" / "library.json"
+RUNS = ROOT / "runs" / "bench-library"
+LIBRARY = sorted(glob.glob(str(ROOT / "scenarios" / "*.yaml")))
+HELDOUT = sorted(glob.glob(str(ROOT / "scenarios" / "heldout" / "*.yaml")))
+POLICIES = ("mappo_library", "rule", "geometric")
+
+
+def train_library(args: argparse.Namespace) -> dict[str, Any]:
+    from agent.train import train
+
+    run_dir = RUNS / f"mappo-s{args.seed}-{args.steps // 1000}k"
+    result = train(LIBRARY, "mappo", args.steps, seed=args.seed, run_dir=run_dir,
+                   num_envs=args.envs, plant=args.plant, eval_every=args.eval_every,
+                   eval_episodes=args.eval_episodes, progress=not args.no_progress,
+                   resume=(run_dir / "checkpoint.pt").exists())
+    return {"run_dir": str(run_dir), "env_steps": result.global_step,
+            "wall_s": result.wall_s, "env_steps_per_s": result.global_step / result.wall_s,
+            "agent_share": result.agent_share,
+            "held_out_curve": [(int(e["global_step"]), e["eval/success_rate"],
+                                e["eval/mean_steps"]) for e in result.evals]}
+
+
+def evaluate_on(files: list[str], run_dir: str, out: Path, args: argparse.Namespace
+                ) -> pd.DataFrame:
+    from agent.evaluate import EvalConfig, evaluate, make_backend
+
+    cfg = EvalConfig([run_dir, "rule", "geometric"], files, args.episodes, out, seed=0,
+                     plant=args.plant)
+    backend = make_backend(None, None)
+    try:
+        run = evaluate(cfg, backend, progress=not args.no_progress)
+    finally:
+        backend.close()
+    results = run.results.copy()
+    results["policy"] = results["policy"].replace({Path(run_dir).name: "mappo_library"})
+    return results
+
+
+def table(results: pd.DataFrame) -> dict[str, dict[str, dict[str, float]]]:
+    out: dict[str, dict[str, dict[str, float]]] = {}
+    for (scenario, policy), g in results.groupby(["scenario", "policy"], sort=False):
+        out.setdefault(str(scenario), {})[str(policy)] = {
+            "success_rate": float(g["success"].mean()), "mean_moves": float(g["steps"].mean()),
+            "jam_rate": float(g["jam"].mean()), "episodes": int(len(g))}
+    return out
+
+
+def _print(title: str, rows: dict[str, dict[str, dict[str, float]]]) -> None:
+    print(f"\n{title}")
+    print(f"{'scenario':24} " + " ".join(f"{p:>26}" for p in POLICIES))
+    for scenario, by in rows.items():
+        cells = [f"{by[p]['success_rate']:7.1%} {by[p]['mean_moves']:5.2f} mv "
+                 f"{by[p]['jam_rate']:5.1%} jam" if p in by else f"{'-':>26}" for p in POLICIES]
+        print(f"{scenario:24} " + " ".join(f"{c:>26}" for c in cells))
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--steps", type=int, default=300_000)
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--envs", type=int, default=8)
+    parser.add_argument("--episodes", type=int, default=200)
+    parser.add_argument("--eval-every", type=int, default=50_000)
+    parser.add_argument("--eval-episodes", type=int, default=60)
+    parser.add_argument("--plant", choices=["fmu", "inprocess"], default="fmu")
+    parser.add_argument("--no-progress", action="store_true")
+    parser.add_argument("--out", type=Path, default=OUT)
+    args = parser.parse_args()
+    trained = train_library(args)
+    tag = f"s{args.seed}-{args.steps // 1000}k-{args.episodes}ep"
+    shipped = table(evaluate_on(LIBRARY, trained["run_dir"], RUNS / f"eval-{tag}", args))
+    heldout = table(evaluate_on(HELDOUT, trained["run_dir"], RUNS / f"heldout-{tag}", args))
+    result = {"scenarios": shipped, "heldout": heldout, "budget_steps": args.steps,
+              "seeds": [args.seed], "episodes": args.episodes, "train": trained,
+              "command": f"python bench/library.py --steps {args.steps} --seed {args.seed} "
+                         f"--envs {args.envs} --episodes {args.episodes} --plant {args.plant}"}
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = args.out.with_suffix(".tmp")
+    tmp.write_text(json.dumps(result, indent=2) + "\n")
+    tmp.replace(args.out)
+    _print("shipped scenarios (trained on): success, mean moves, jams", shipped)
+    _print("held-out joints (never trained on)", heldout)
+    print(f"\ntraining: {trained['env_steps']} env steps in {trained['wall_s']:.0f} s "
+          f"({trained['env_steps_per_s']:.0f} env steps/s), agent share "
+          f"{trained['agent_share']:.1%}; wrote {args.out}")
+
+
+if __name__ == "__main__":
+    main()
