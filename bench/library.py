@@ -75,7 +75,7 @@ def table(results: pd.DataFrame) -> dict[str, dict[str, dict[str, float]]]:
     for (scenario, policy), g in results.groupby(["scenario", "policy"], sort=False):
         out.setdefault(str(scenario), {})[str(policy)] = {
             "success_rate": float(g["success"].mean()), "mean_moves": float(g["steps"].mean()),
-            "jam_rate": float(g["jam"].mean()), "episodes": int(len(g))}
+            "jam_rate": float(g["jam"].mean()), "episodes": len(g)}
     return out
 
 

@@ -9,9 +9,9 @@ context (``twin.observation``); neither sees the true pose.
   tolerance, else translate (``T_x``) by ``-s_x``; ``a_y`` likewise.
 * ``geometric_action``: the contact-aware controller: while a tilt exceeds the threshold,
   rotate both tilts to upright at once (``ROTATE``; the environment's contact model turns
-  that into "approach the wall along the tilt change, pivot about the hole edge"; an
-  optional ``overshoot`` of the socket's spring-back past upright), then translate to the
-  centre (``TRANSLATE``).
+  that into "approach the wall along the tilt change, pivot about the hole edge"), aiming
+  ``overshoot`` times the socket's spring-back past upright, then translate to the centre
+  (``TRANSLATE``).
 """
 
 from __future__ import annotations
@@ -27,14 +27,17 @@ from twin.observation import JointContext, ObservationLayout
 
 #: Rotate while a tilt exceeds this share of the tilt tolerance (both controllers).
 TILT_THRESHOLD = 0.5
-#: The geometric controller's threshold. Chosen with OVERSHOOT on training seeds 5000-5079 of
-#: the six shipped scenarios (never an evaluation seed): thresholds 0.7-0.9 and overshoots
-#: 0-1 gave 4.67-4.85 mean moves, within the noise; 0.7 without overshoot had no failure.
+#: The geometric controller's threshold and over-rotation, chosen on training seeds 5000-5059
+#: of four shipped scenarios (never an evaluation seed): thresholds 0.7-0.9 with overshoots
+#: 0-2 gave 5.3-5.7 mean moves under true-state acceptance (within the noise) and 7.4-8.9
+#: under measured acceptance, where 0.7 with overshoot 1 was among the best (default joint
+#: 6.4 moves against 7.1 without overshoot).
 GEOMETRIC_THRESHOLD = 0.7
 #: Multiple of the socket's spring-back (~0.2 deg when the bolt leaves the wall) that the
-#: geometric controller over-rotates by. 0: past upright at the wall the bolt can only tip
-#: about the top edge, whose short lever (the head's height) makes the overshoot imprecise.
-OVERSHOOT = 0.0
+#: geometric controller over-rotates by, so that the bolt stands nearer upright once it is
+#: off the wall. Past upright at the wall the bolt tips about the top edge, whose short
+#: lever (the head's height) makes this part of the move the least precise.
+OVERSHOOT = 1.0
 
 
 def _magnitudes(values: tuple[float, float], scale: float, uniform: bool) -> np.ndarray:

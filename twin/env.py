@@ -176,7 +176,8 @@ class BoltPostureEnv(gym.Env[np.ndarray, Any]):
         self.plant: Plant = joint.plant
         self.estimator = PoseEstimator(joint.context.kinematics(),
                                        joint.scenario.sensing.vision_noise_deg,
-                                       joint.scenario.sensing.vision_noise_mm)
+                                       joint.scenario.sensing.vision_noise_mm,
+                                       joint.context.springback_deg)
 
     @property
     def max_steps(self) -> int:

@@ -18,6 +18,13 @@ Extended Kalman filter on ``x = (theta_xz, theta_yz, s_x, s_y)`` (deg, mm):
 * update with the frame ``z`` (``R`` = the scenario's vision noise): the usual gain; a lost
   frame (dropout) skips the update.
 
+The floating socket's spring-back is part of the motion model: after a pivot the socket
+holds an elastic deflection (up to ``springback_deg``, the angular play plus the slip
+moment over the tilt stiffness) in the direction the bolt was turned; the move that takes
+the bolt off the wall releases it, and the tilt springs back by it (the twin shows
+0.2 deg). Left out, the estimate lags the true tilt by about that much right at the
+tolerance, and measured acceptance accepted 7 % of the default episodes out of tolerance.
+
 The estimate and its standard deviations are part of the observation and decide measured
 acceptance (``twin.env``).
 """
@@ -40,6 +47,10 @@ MODEL_OFFSET_ERROR = 0.02
 MODEL_OFFSET_FLOOR_MM = 0.003
 #: Smallest standard deviation used for a noise-free sensor (keeps the filter regular).
 MIN_SIGMA = 1e-6
+#: Relative uncertainty of the spring-back when the bolt leaves the wall.
+SPRINGBACK_ERROR = 0.3
+#: A move leaves the wall if its first this-much (mm) is a free translation.
+RELEASE_PROBE_MM = 1e-3
 
 
 @dataclass
@@ -51,6 +62,8 @@ class PoseEstimator:
     """Vision noise of the angles (1 sigma, deg)."""
     sigma_mm: float
     """Vision noise of the offsets (1 sigma, mm)."""
+    springback_deg: float = 0.0
+    """Largest elastic deflection of the floating socket (deg)."""
 
     def __post_init__(self) -> None:
         sd, sm = max(self.sigma_deg, MIN_SIGMA), max(self.sigma_mm, MIN_SIGMA)
@@ -58,12 +71,15 @@ class PoseEstimator:
         self.x = np.zeros(4)
         self.p = self._r.copy()
         self.frames = 0
+        self.loaded = np.zeros(2)
+        """The socket's elastic deflection (deg): the tilt change a release will undo."""
 
     def reset(self, frame: Pose) -> None:
         """Start from the first frame of an episode."""
         self.x = np.asarray(frame, dtype=float).copy()
         self.p = self._r.copy()
         self.frames = 1
+        self.loaded = np.zeros(2)
 
     @property
     def pose(self) -> Pose:
@@ -78,16 +94,46 @@ class PoseEstimator:
     def _f(self, x: np.ndarray, move: tuple[float, float]) -> np.ndarray:
         return np.asarray(self.kinematics.predict(Pose(*x), move).pose, dtype=float)
 
+    def _release(self, move: tuple[float, float]) -> np.ndarray:
+        """The tilt change (deg) the socket's spring-back adds at the start of ``move``:
+        its deflection if the move takes the bolt off the wall, else zeros."""
+        length = float(np.hypot(*move))
+        if not np.any(self.loaded) or length == 0.0:
+            return np.zeros(2)
+        probe = (move[0] * RELEASE_PROBE_MM / length, move[1] * RELEASE_PROBE_MM / length)
+        if self.kinematics.predict(Pose(*self.x), probe).contact != "none":
+            return np.zeros(2)  # still pushing on the wall: the socket stays loaded
+        back = -self.loaded
+        self.loaded = np.zeros(2)
+        return back
+
+    def _load(self, turned: np.ndarray) -> None:
+        """A pivot turned the bolt by ``turned`` (deg): the socket's deflection follows the
+        turn, at most ``springback_deg``."""
+        size = float(np.hypot(*turned))
+        if size < 1e-9 or self.springback_deg <= 0:
+            return
+        total = self.loaded + turned
+        norm = float(np.hypot(*total))
+        self.loaded = total * min(1.0, self.springback_deg / norm) if norm > 0 else total
+
     def update(self, move: tuple[float, float], frame: Pose | None) -> None:
         """Fold in one step: the shaft ``move`` (mm) made, then ``frame`` (None: lost)."""
-        x_pred = self._f(self.x, move)
+        back = self._release(move)
+        start = self.x.copy()
+        start[:2] += back
+        motion = self.kinematics.predict(Pose(*start), move)
+        x_pred = np.asarray(motion.pose, dtype=float)
+        if motion.contact != "none":
+            self._load(x_pred[:2] - start[:2])
         jac = np.empty((4, 4))
         for j, h in enumerate((1e-4, 1e-4, 1e-5, 1e-5)):  # forward differences
             dx = np.zeros(4)
             dx[j] = h
-            jac[:, j] = (self._f(self.x + dx, move) - x_pred) / h
-        d_tilt = np.abs(x_pred[:2] - self.x[:2])
-        q_tilt = MODEL_TILT_ERROR * d_tilt + MODEL_TILT_FLOOR_DEG
+            jac[:, j] = (self._f(start + dx, move) - x_pred) / h
+        d_tilt = np.abs(x_pred[:2] - start[:2])
+        q_tilt = (MODEL_TILT_ERROR * d_tilt + MODEL_TILT_FLOOR_DEG
+                  + SPRINGBACK_ERROR * np.abs(back))
         q_off = MODEL_OFFSET_ERROR * math.hypot(*move) + MODEL_OFFSET_FLOOR_MM
         q = np.diag(np.concatenate([q_tilt ** 2, [q_off ** 2, q_off ** 2]]))
         p_pred = jac @ self.p @ jac.T + q

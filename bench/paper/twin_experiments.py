@@ -3,12 +3,15 @@
     .venv/bin/python bench/paper/twin_experiments.py tree    [--steps 50000] [--seeds 0 1 2]
     .venv/bin/python bench/paper/twin_experiments.py rewards [--steps 50000] [--seeds 0 1 2]
 
-* ``tree``: the probabilistic tree on/off, all else equal: ``mappo`` (tree paths + prior +
-  adaptive reward) vs ``ppo_adaptive`` (the six flat primitives + adaptive reward), on the
-  default scenario. Curves: held-out posture loss and episode length vs env steps.
-* ``rewards``: MAPPO with the adaptive, hierarchical, sparse and linear reward, in three
-  scenarios (default, m8_fine, m20_friction_noisy). Curves: held-out posture loss and the
-  accumulated (training) reward per episode.
+* ``tree``: the probabilistic tree on/off, all else equal: the paper's MAPPO
+  (``mappo_paper``: tree actions + the prior network + adaptive reward) with the
+  contact-aware meaning of ``M`` (approach the wall, pivot) and with the earlier lever-only
+  meaning (``rotation_model: lever``), vs ``ppo_adaptive`` (the six flat primitives, same
+  contact-aware model, adaptive reward), on the default scenario; the model-driven
+  ``mappo`` for reference. Curves: held-out posture loss and episode length vs env steps.
+* ``rewards``: the paper's MAPPO with the adaptive, hierarchical, sparse and linear reward,
+  in three scenarios (default, m8_fine, m20_friction_noisy). Curves: held-out posture loss
+  and the accumulated (training) reward per episode.
 
 The held-out loss is the clearance-normalised posture loss of the mean final errors,
 ``hypot(tilt / max_tilt, offset / radial_clearance)``, so all reward variants are judged
@@ -37,21 +40,33 @@ REWARDS = ("adaptive", "hierarchical", "sparse", "linear")
 
 
 def variants(experiment: str) -> list[tuple[str, str, str]]:
-    """(label, algorithm, scenario stem) triples of an experiment."""
+    """(label, algorithm, scenario stem) triples of an experiment; ``default-lever`` is the
+    default scenario with lever-only rotations (written to the runs folder)."""
     if experiment == "tree":
-        return [("tree (mappo)", "mappo", "default"),
-                ("no tree (ppo_adaptive)", "ppo_adaptive", "default")]
-    return [(f"{reward} / {scn}", f"mappo_{reward}", scn)
+        return [("tree, contact M (mappo_paper)", "mappo_paper", "default"),
+                ("tree, lever M (mappo_paper)", "mappo_paper", "default-lever"),
+                ("no tree (ppo_adaptive)", "ppo_adaptive", "default"),
+                ("model-driven (mappo)", "mappo", "default")]
+    return [(f"{reward} / {scn}", f"mappo_paper_{reward}", scn)
             for scn in REWARD_SCENARIOS for reward in REWARDS]
 
 
 def register_reward_variants() -> None:
-    """``mappo_<reward>``: MAPPO with another reward mechanism (same everything else)."""
+    """``mappo_paper_<reward>``: the paper's MAPPO with another reward (all else equal)."""
     from agent import mappo
 
     for reward in REWARDS:
-        mappo.ALGORITHMS.setdefault(f"mappo_{reward}", dataclasses.replace(
-            mappo.ALGORITHMS["mappo"], name=f"mappo_{reward}", reward=reward))
+        mappo.ALGORITHMS.setdefault(f"mappo_paper_{reward}", dataclasses.replace(
+            mappo.ALGORITHMS["mappo_paper"], name=f"mappo_paper_{reward}", reward=reward))
+
+
+def scenario_path(stem: str) -> Path:
+    if stem != "default-lever":
+        return ROOT / "scenarios" / f"{stem}.yaml"
+    path = RUNS / "default-lever.yaml"  # the default joint, every other field as shipped
+    RUNS.mkdir(parents=True, exist_ok=True)
+    path.write_text("name: default-lever\nepisode:\n  rotation_model: lever\n")
+    return path
 
 
 def run(label: str, algo: str, scenario: str, seed: int, args: argparse.Namespace
@@ -59,7 +74,7 @@ def run(label: str, algo: str, scenario: str, seed: int, args: argparse.Namespac
     from agent.train import train
     from twin.scenario import load_scenario
 
-    path = ROOT / "scenarios" / f"{scenario}.yaml"
+    path = scenario_path(scenario)
     geo = load_scenario(path).geometry()
     # The budget is in the folder name so runs of another budget never collide; a run
     # interrupted mid-way resumes from its checkpoint instead of starting over.
@@ -116,11 +131,14 @@ def plot(runs: list[dict[str, Any]], experiment: str, path: Path) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    scenarios = list(dict.fromkeys(r["scenario"] for r in runs))
+    def column(r: dict[str, Any]) -> str:  # the tree variants share one column
+        return "default" if experiment == "tree" else r["scenario"]
+
+    scenarios = list(dict.fromkeys(column(r) for r in runs))
     fig, axes = plt.subplots(2, len(scenarios), figsize=(4.2 * len(scenarios) + 1, 6.5),
                              squeeze=False, sharex=True)
     for col, scenario in enumerate(scenarios):
-        labels = list(dict.fromkeys(r["label"] for r in runs if r["scenario"] == scenario))
+        labels = list(dict.fromkeys(r["label"] for r in runs if column(r) == scenario))
         for k, label in enumerate(labels):
             rs = [r for r in runs if r["label"] == label]
             kw = {"color": f"C{k % 10}", "label": f"{label.split(' / ')[0]} ({len(rs)} seeds)"}

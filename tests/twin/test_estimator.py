@@ -61,3 +61,22 @@ def test_after_a_pivot_the_offset_across_the_wall_is_known_better() -> None:
     free = Pose(0.0, 0.0, 0.0, 0.0)
     assert KIN.predict(at_wall, (-0.1, 0.0)).contact == "bottom"
     assert sd_after(at_wall, (-0.1, 0.0)) < 0.8 * sd_after(free, (-0.1, 0.0))
+
+
+def test_leaving_the_wall_springs_the_tilt_back_by_the_sockets_deflection() -> None:
+    # Pivot a 2 deg bolt by -0.5 deg at the -x wall: the socket holds (at most) 0.17 deg
+    # of deflection in the turn's direction; the next move off the wall gives it back.
+    tan0 = math.tan(math.radians(2.0))
+    pose = Pose(2.0, 0.0, -0.75 + KIN.lever_mm * tan0, 0.0)
+    est = PoseEstimator(KIN, sigma_deg=0.05, sigma_mm=0.1, springback_deg=0.17)
+    est.reset(pose)
+    pivot = (-KIN.lever_mm * (tan0 - math.tan(math.radians(1.5))), 0.0)
+    est.update(pivot, None)
+    assert est.pose[0] == pytest.approx(1.5, abs=1e-6)
+    np.testing.assert_allclose(est.loaded, [-0.17, 0.0], atol=1e-9)
+    before = est.sigma[0]
+    est.update((0.2, 0.0), None)  # off the wall: a translation, plus the spring-back
+    assert est.pose[0] == pytest.approx(1.5 + 0.17, abs=1e-6)
+    assert np.all(est.loaded == 0) and est.sigma[0] > before
+    est.update((0.1, 0.0), None)  # nothing left to give back
+    assert est.pose[0] == pytest.approx(1.67, abs=1e-6)
