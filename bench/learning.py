@@ -64,9 +64,11 @@ def run_ours(method: str, seed: int, args: argparse.Namespace) -> dict[str, Any]
     from agent.train import train
 
     algo, acceptance = OURS[method]
-    result = train(SCENARIO, algo, args.steps, seed=seed, run_dir=RUNS / f"{method}-s{seed}",
+    run_dir = RUNS / f"{method}-s{seed}-{args.steps // 1000}k"
+    result = train(SCENARIO, algo, args.steps, seed=seed, run_dir=run_dir,
                    num_envs=args.envs, plant=args.plant, eval_every=args.eval_every,
-                   eval_episodes=args.eval_episodes, progress=False, acceptance=acceptance)
+                   eval_episodes=args.eval_episodes, progress=False, acceptance=acceptance,
+                   resume=(run_dir / "checkpoint.pt").exists())  # an interrupted run goes on
     wall_at = {int(r["global_step"]): float(r["wall_s"]) for r in result.metrics}
     curve = [_row(int(e["global_step"]), e, wall_at.get(int(e["global_step"]), 0.0))
              for e in result.evals]
