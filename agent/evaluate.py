@@ -65,9 +65,10 @@ from agent.policies import (
     load_policy,
     policy_fingerprint,
 )
+from twin.geometry import POSE_FIELDS
 from twin.scenario import Scenario, ScenarioError, load_scenario
 
-POSE_NAMES = ("theta_xz_deg", "theta_yz_deg", "s_x_mm", "s_y_mm")
+POSE_NAMES = POSE_FIELDS
 #: ``--acceptance`` values: the scenario's own rule, or one of the two rules for all.
 ACCEPTANCES = ("scenario", "true_state", "measured")
 RESULT_COLUMNS: tuple[str, ...] = (

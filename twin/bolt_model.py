@@ -53,7 +53,7 @@ import exudyn.itemInterface as eii
 import numpy as np
 from exudyn.rigidBodyUtilities import InertiaCylinder
 
-from twin.geometry import STEEL_DENSITY_KG_M3, JointGeometry
+from twin.geometry import STEEL_DENSITY_KG_M3, JointGeometry, Pose
 
 MM = 1e-3
 GRAVITY_M_S2 = 9.81
@@ -65,13 +65,8 @@ class BoltModelError(RuntimeError):
     """The Exudyn solver could not integrate a step (e.g. Newton failed)."""
 
 
-class BoltPose(NamedTuple):
-    """Posture of the bolt: projection angles of its axis and head-centre offset."""
-
-    theta_xz_deg: float
-    theta_yz_deg: float
-    s_x_mm: float
-    s_y_mm: float
+#: The bolt's posture (``twin.geometry.Pose``; the name this module has always used).
+BoltPose = Pose
 
 
 @dataclass(frozen=True)

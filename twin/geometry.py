@@ -17,9 +17,23 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Literal
+from typing import Literal, NamedTuple
 
 ClearanceClass = Literal["fine", "medium", "coarse"]
+
+
+class Pose(NamedTuple):
+    """Posture of a bolt (the twin's one pose type): projection angles of its axis (deg)
+    and the head centre's lateral offset (mm), as described in the module docstring."""
+
+    theta_xz_deg: float
+    theta_yz_deg: float
+    s_x_mm: float
+    s_y_mm: float
+
+
+#: The pose's field names (table columns, FMU variable stems, result columns).
+POSE_FIELDS: tuple[str, ...] = Pose._fields
 
 #: ISO 4017 hex head: size -> (s across flats, k head height, d_w min bearing diameter).
 ISO4017_HEAD_MM: dict[str, tuple[float, float, float]] = {

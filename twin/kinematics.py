@@ -35,7 +35,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from typing import NamedTuple
 
-from twin.geometry import JointGeometry
+from twin.geometry import JointGeometry, Pose
 
 Vec2 = tuple[float, float]
 #: Distances (mm) below this count as zero (a crossing this close to the wall touches it).
@@ -46,15 +46,6 @@ MAX_NEWTON = 20
 NEWTON_TOL_DEG = 1e-4
 #: Clearance kept by a translation move between each crossing and the wall (mm).
 TRANSLATION_MARGIN_MM = 0.02
-
-
-class Pose(NamedTuple):
-    """Bolt posture in the twin's convention (deg, mm)."""
-
-    theta_xz_deg: float
-    theta_yz_deg: float
-    s_x_mm: float
-    s_y_mm: float
 
 
 class Motion(NamedTuple):

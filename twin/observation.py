@@ -27,12 +27,13 @@ from dataclasses import dataclass, fields
 
 import numpy as np
 
-from twin.geometry import JointGeometry
+from twin.geometry import POSE_FIELDS, JointGeometry
 from twin.kinematics import JointKinematics, Pose
 
 #: Bound of every observation component (scale-free values are O(1)).
 OBS_BOUND = 100.0
-POSE_FIELDS = ("theta_xz", "theta_yz", "s_x", "s_y")
+#: Pose names without their units (the observation's components are scale-free).
+POSE_STEMS = tuple(name.rsplit("_", 1)[0] for name in POSE_FIELDS)
 
 
 @dataclass(frozen=True)
@@ -142,10 +143,10 @@ class ObservationLayout:
         """One name per component (for tables and the policy FMU's inputs)."""
         out = []
         if self.estimate:
-            out += [f"estimate_{n}" for n in POSE_FIELDS] + [f"estimate_sd_{n}"
-                                                               for n in POSE_FIELDS]
+            out += [f"estimate_{n}" for n in POSE_STEMS] + [f"estimate_sd_{n}"
+                                                               for n in POSE_STEMS]
         for k in range(self.history):
-            out += [f"frame{k}_{n}" for n in POSE_FIELDS]
+            out += [f"frame{k}_{n}" for n in POSE_STEMS]
         for k in range(self.history):
             out += [f"move{k}_x", f"move{k}_y"]
         return out + [f"context_{f.name}" for f in fields(JointContext)]

@@ -23,8 +23,6 @@ from twin.servo import ServoXY
 
 ROOT = Path(__file__).resolve().parent.parent
 DEFAULT_FMU_DIR = ROOT / "build" / "fmus"
-BOLT_FMU_OUTPUTS = ("theta_xz_deg", "theta_yz_deg", "s_x_mm", "s_y_mm", "wall_force_n",
-                    "bearing_force_n", "wall_penetration_mm")
 
 
 @dataclass(frozen=True)

@@ -29,7 +29,13 @@ from pydantic import (
     model_validator,
 )
 
-from twin.geometry import ISO273_HOLE_MM, ISO4017_HEAD_MM, ClearanceClass, JointGeometry
+from twin.geometry import (
+    ISO273_HOLE_MM,
+    ISO4017_HEAD_MM,
+    POSE_FIELDS,
+    ClearanceClass,
+    JointGeometry,
+)
 from twin.rewards import NormalisationName, RewardName
 from twin.yamlio import load_yaml, read_user_file, show_value
 
@@ -201,7 +207,7 @@ _DRAWERS: dict[str, Callable[[np.random.Generator, InitialPoseConfig], np.ndarra
     "uniform": _draw_uniform,
     "normal": _draw_normal,
 }
-POSE_COLUMNS = ("theta_xz_deg", "theta_yz_deg", "s_x_mm", "s_y_mm")
+POSE_COLUMNS = POSE_FIELDS
 
 
 class InitialPoseConfig(_Section):
