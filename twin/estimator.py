@@ -51,6 +51,9 @@ MIN_SIGMA = 1e-6
 SPRINGBACK_ERROR = 0.3
 #: A move leaves the wall if its first this-much (mm) is a free translation.
 RELEASE_PROBE_MM = 1e-3
+#: A move that ends this far (mm) from the wall without touching it is a translation for
+#: every nearby state too: its Jacobian is the identity (no finite differences needed).
+FREE_GAP_MM = 1e-3
 
 
 @dataclass
@@ -126,11 +129,14 @@ class PoseEstimator:
         x_pred = np.asarray(motion.pose, dtype=float)
         if motion.contact != "none":
             self._load(x_pred[:2] - start[:2])
-        jac = np.empty((4, 4))
-        for j, h in enumerate((1e-4, 1e-4, 1e-5, 1e-5)):  # forward differences
-            dx = np.zeros(4)
-            dx[j] = h
-            jac[:, j] = (self._f(start + dx, move) - x_pred) / h
+        if motion.contact == "none" and self.kinematics.wall_gap_mm(motion.pose) > FREE_GAP_MM:
+            jac = np.eye(4)  # a free translation: the tilt stays, the offsets shift
+        else:
+            jac = np.empty((4, 4))
+            for j, h in enumerate((1e-4, 1e-4, 1e-5, 1e-5)):  # forward differences
+                dx = np.zeros(4)
+                dx[j] = h
+                jac[:, j] = (self._f(start + dx, move) - x_pred) / h
         d_tilt = np.abs(x_pred[:2] - start[:2])
         q_tilt = (MODEL_TILT_ERROR * d_tilt + MODEL_TILT_FLOOR_DEG
                   + SPRINGBACK_ERROR * np.abs(back))

@@ -74,7 +74,7 @@ def _exit_distance(p: Vec2, u: Vec2, radius: float) -> float:
     return max(0.0, -pu + math.sqrt(max(disc, 0.0)))
 
 
-def _root(f: Callable[[float], float], lo: float, hi: float, tol: float = 1e-8) -> float:
+def _root(f: Callable[[float], float], lo: float, hi: float, tol: float = 1e-7) -> float:
     """Root of ``f`` in ``[lo, hi]`` with ``f(lo) >= 0 > f(hi)`` (Illinois regula falsi);
     returns a point where ``f >= 0`` within ``tol`` of the root."""
     f_lo, f_hi = f(lo), f(hi)
