@@ -22,17 +22,19 @@ $(FMUS): $(STAMP) $(shell find fmus twin -name '*.py' -o -name '*.c' -o -name '*
 fmus: $(FMUS)
 
 RUN_DIR ?= runs/make-run
-TRAIN_STEPS ?= 150000
+TRAIN_STEPS ?= 100000
+LIBRARY := 'scenarios/*.yaml'
 
-# The main job: one scripted episode through the FMU co-simulation, a short MAPPO training
-# on the default scenario (resumed if interrupted), an evaluation against the rule policy
-# and the HTML report.
+# The main job: one scripted episode through the FMU co-simulation, MAPPO trained on the
+# whole scenario library (one policy for every joint; resumed if interrupted), evaluated
+# against the rule and the geometric controller on every shipped scenario under both
+# acceptance rules, and the HTML report.
 run: $(FMUS)
 	$(PY) -m agent.cli demo --scenario scenarios/default.yaml --episodes 1
-	$(PY) -m agent.cli train --scenario scenarios/default.yaml --algo mappo \
+	$(PY) -m agent.cli train --scenario $(LIBRARY) --algo mappo \
 	  --steps $(TRAIN_STEPS) --run-dir $(RUN_DIR) $$([ -f $(RUN_DIR)/checkpoint.pt ] && echo --resume)
-	$(PY) -m agent.cli evaluate --policy $(RUN_DIR) rule --scenarios scenarios/default.yaml \
-	  --episodes 50 --out $(RUN_DIR)/eval
+	$(PY) -m agent.cli evaluate --policy $(RUN_DIR) rule geometric --scenarios $(LIBRARY) \
+	  --episodes 50 --acceptance both --out $(RUN_DIR)/eval
 	$(PY) -m agent.cli report $(RUN_DIR)/eval
 	@echo "report: $(RUN_DIR)/eval/report/report.html"
 
