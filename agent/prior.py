@@ -40,7 +40,7 @@ from torch.nn import functional as F
 from agent.checkpoint import read_checkpoint
 from agent.ppo import Advice
 from twin.actions import TREE_ACTIONS
-from twin.controllers import geometric_action, geometric_magnitudes, rule_action
+from twin.controllers import geometric_batch, rule_action
 from twin.env import joint_context
 from twin.kinematics import Pose
 from twin.observation import ObservationLayout
@@ -306,8 +306,9 @@ class ModelPrior:
     returns ``Advice(probs [B, 4], mean [B, 4, 2])``: ``probs`` puts ``1 - 3 floor`` on the
     controller's tree action and ``floor`` on each other; ``mean`` holds per tree action
     the magnitudes the model asks for under each root: the rotation it plans (rotation
-    leaves) and ``-s / max move`` (translation leaves), so a residual policy that takes
-    another path still starts from the model's magnitudes for it.
+    leaves) and the translation to the centre (translation leaves), so a residual policy
+    that takes another path still starts from the model's magnitudes for it. The batch is
+    computed at once (``twin.controllers.geometric_batch``).
     """
 
     def __init__(self, layout: ObservationLayout, floor: float = MODEL_PRIOR_FLOOR) -> None:
@@ -315,24 +316,17 @@ class ModelPrior:
             raise ValueError(f"floor = {floor}: expected 0 < floor < {1.0 / N_PATHS}")
         self.layout, self.floor = layout, floor
 
-    def advice_one(self, obs: np.ndarray) -> tuple[int, np.ndarray]:
-        """Chosen tree action and magnitudes float32 [4, 2] of one observation."""
-        ctx = self.layout.context(obs)
-        est = self.layout.best_estimate(obs, ctx)
-        rotate, translate = geometric_magnitudes(est, ctx)
-        chosen = geometric_action(est, ctx)
-        by_leaf = {"M_y": rotate[0], "M_x": rotate[1], "T_x": translate[0],
-                   "T_y": translate[1]}
-        mean = np.array([[by_leaf[x], by_leaf[y]] for x, y in TREE_ACTIONS], np.float32)
-        mean[chosen["path"]] = chosen["magnitude"]
-        return int(chosen["path"]), mean
-
     def __call__(self, obs: torch.Tensor) -> Advice:
         rows = obs.detach().cpu().numpy().astype(np.float64)
-        paths, means = zip(*(self.advice_one(row) for row in rows), strict=True)
+        estimates, contexts = self.layout.decode_batch(rows)
+        paths, rotate, translate = geometric_batch(estimates, contexts)
+        by_leaf = {"M_y": rotate[:, 0], "M_x": rotate[:, 1], "T_x": translate[:, 0],
+                   "T_y": translate[:, 1]}
+        mean = np.stack([np.stack([by_leaf[x], by_leaf[y]], axis=1) for x, y in TREE_ACTIONS],
+                        axis=1)  # [N, 4 tree actions, 2 roots]
         probs = torch.full((len(rows), N_PATHS), self.floor)
-        probs[torch.arange(len(rows)), torch.tensor(paths)] = 1.0 - (N_PATHS - 1) * self.floor
-        return Advice(probs, torch.from_numpy(np.stack(means)))
+        probs[torch.arange(len(rows)), torch.as_tensor(paths)] = 1.0 - (N_PATHS - 1) * self.floor
+        return Advice(probs, torch.from_numpy(mean.astype(np.float32)))
 
 
 # --- checkpoints -------------------------------------------------------------------------

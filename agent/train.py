@@ -495,9 +495,10 @@ def train(scenario_path: str | os.PathLike[str] | Sequence[str | os.PathLike[str
     policy for all those joints). ``run_dir`` defaults to
     ``runs/<scenario>-<algo>-s<seed>`` (``library`` for several scenarios); it must not hold a
     checkpoint unless ``resume`` (which continues it; settings must match). ``num_steps``
-    overrides the algorithm's steps per env per rollout. ``env_factory`` (picklable, e.g.
-    a ``functools.partial``) replaces the twin (tests: the tiny env); it builds the env
-    *without* the seeding wrapper and must end episodes itself (time limit).
+    (steps per env per rollout) defaults to the algorithm's rollout size over
+    ``num_envs``. ``env_factory`` (picklable, e.g. a ``functools.partial``) replaces the
+    twin (tests: the tiny env); it builds the env *without* the seeding wrapper and must end
+    episodes itself (time limit).
     ``prior_sizes`` = (train, validation, epochs) of the prior network. ``stop_after``
     ends this call once that many steps are done (a time-boxed chunk; resume continues).
     ``history`` / ``estimate`` override the algorithm's observation layout, ``acceptance``
@@ -507,7 +508,9 @@ def train(scenario_path: str | os.PathLike[str] | Sequence[str | os.PathLike[str
     algo = dataclasses.replace(algo, **{k: v for k, v in (("history", history),
                                                            ("estimate", estimate))
                                         if v is not None})
-    num_steps = algo.ppo.num_steps if num_steps is None else num_steps
+    # The rollout keeps the algorithm's batch (8 envs x 128 steps) whatever the env count,
+    # so the update costs the same per env step with 2 envs as with 8.
+    num_steps = max(1, algo.ppo.batch_size // num_envs) if num_steps is None else num_steps
     _check_args(total_steps, seed, num_envs, num_steps, eval_every, eval_episodes, stop_after)
     paths = _scenario_paths(scenario_path)
     scenarios = [_with_episode(load_scenario(p), algo.reward, acceptance) for p in paths]

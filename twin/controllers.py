@@ -16,14 +16,13 @@ context (``twin.observation``); neither sees the true pose.
 
 from __future__ import annotations
 
-import math
 from typing import Any
 
 import numpy as np
 
 from twin.actions import ROTATE, TRANSLATE, tree_action_index
 from twin.kinematics import Pose
-from twin.observation import JointContext, ObservationLayout
+from twin.observation import CONTEXT_FIELDS, CONTEXT_SIZE, JointContext, ObservationLayout
 
 #: Rotate while a tilt exceeds this share of the tilt tolerance (both controllers).
 TILT_THRESHOLD = 0.5
@@ -63,28 +62,55 @@ def rule_action(estimate: Pose, context: JointContext) -> dict[str, Any]:
         np.float32)}
 
 
+def geometric_batch(estimates: np.ndarray, contexts: np.ndarray,
+                    tilt_threshold: float = GEOMETRIC_THRESHOLD, overshoot: float = OVERSHOOT
+                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The geometric controller on a batch: estimates float [N, 4] (deg, mm), contexts
+    float [N, 13] (physical, ``JointContext`` field order) -> its tree action int [N] and
+    its magnitudes for ``ROTATE`` (both tilts to upright, plus the spring-back) and for
+    ``TRANSLATE`` (both offsets to the centre), float32 [N, 2] each, scaled as a whole
+    into [-1, 1]."""
+    est = np.asarray(estimates, dtype=float).reshape(-1, 4)
+    ctx = np.asarray(contexts, dtype=float).reshape(-1, CONTEXT_SIZE)
+    field = {name: ctx[:, i] for i, name in enumerate(CONTEXT_FIELDS)}
+    tilt = np.hypot(est[:, 0], est[:, 1])
+    over = np.divide(overshoot * field["springback_deg"], tilt, out=np.zeros_like(tilt),
+                     where=tilt > 0)
+    rotate = _scaled(-est[:, :2] * (1.0 + over)[:, None], field["max_tilt_step_deg"])
+    translate = _scaled(-est[:, 2:], field["max_move_mm"])
+    tilted = np.abs(est[:, :2]).max(axis=1) > tilt_threshold * field["tilt_tol_deg"]
+    return np.where(tilted, ROTATE, TRANSLATE), rotate, translate
+
+
+def _scaled(values: np.ndarray, scale: np.ndarray) -> np.ndarray:
+    """Rows of asked changes [N, 2] in units of full scale [N], each row scaled as a whole
+    into [-1, 1] (the direction is kept)."""
+    m = values / scale[:, None]
+    peak = np.abs(m).max(axis=1, keepdims=True)
+    m = np.where(peak > 1.0, m / np.maximum(peak, 1e-300), m)
+    return np.clip(m, -1.0, 1.0).astype(np.float32)
+
+
 def geometric_magnitudes(estimate: Pose, context: JointContext, overshoot: float = OVERSHOOT
                          ) -> tuple[np.ndarray, np.ndarray]:
-    """The geometric controller's magnitudes for ``ROTATE`` (both tilts to upright, plus
-    the spring-back) and for ``TRANSLATE`` (both offsets to the centre), float32 [2] each,
-    scaled as a whole into [-1, 1]."""
-    t_xz, t_yz, s_x, s_y = estimate
-    tilt = math.hypot(t_xz, t_yz)
-    over = overshoot * context.springback_deg / tilt if tilt > 0 else 0.0
-    rotate = _magnitudes((-t_xz * (1.0 + over), -t_yz * (1.0 + over)),
-                         context.max_tilt_step_deg, uniform=True)
-    translate = _magnitudes((-s_x, -s_y), context.max_move_mm, uniform=True)
-    return rotate, translate
+    """``geometric_batch``'s ``ROTATE`` and ``TRANSLATE`` magnitudes of one state."""
+    _, rotate, translate = geometric_batch(np.asarray([estimate]), _context_row(context),
+                                           overshoot=overshoot)
+    return rotate[0], translate[0]
 
 
 def geometric_action(estimate: Pose, context: JointContext,
                      tilt_threshold: float = GEOMETRIC_THRESHOLD, overshoot: float = OVERSHOOT
                      ) -> dict[str, Any]:
     """The contact-aware controller's tree action (see the module docstring)."""
-    rotate, translate = geometric_magnitudes(estimate, context, overshoot)
-    if max(abs(estimate[0]), abs(estimate[1])) > tilt_threshold * context.tilt_tol_deg:
-        return {"path": ROTATE, "magnitude": rotate}
-    return {"path": TRANSLATE, "magnitude": translate}
+    paths, rotate, translate = geometric_batch(np.asarray([estimate]), _context_row(context),
+                                               tilt_threshold, overshoot)
+    path = int(paths[0])
+    return {"path": path, "magnitude": rotate[0] if path == ROTATE else translate[0]}
+
+
+def _context_row(context: JointContext) -> np.ndarray:
+    return np.array([[getattr(context, name) for name in CONTEXT_FIELDS]])
 
 
 #: The scripted controllers by name (``bolttwin evaluate --policy NAME``, ``demo``).
@@ -102,4 +128,4 @@ def control(name: str, obs: np.ndarray, layout: ObservationLayout) -> dict[str, 
 
 
 __all__ = ["CONTROLLERS", "GEOMETRIC_THRESHOLD", "OVERSHOOT", "TILT_THRESHOLD", "control",
-           "geometric_action", "geometric_magnitudes", "rule_action"]
+           "geometric_action", "geometric_batch", "geometric_magnitudes", "rule_action"]

@@ -99,13 +99,26 @@ class JointContext:
     @classmethod
     def decode(cls, values: Sequence[float] | np.ndarray) -> JointContext:
         """Inverse of ``encode``."""
-        c, t, lever, top, sb, ttol, otol, move, step, nmm, ndeg, mu, sat = (
-            float(v) for v in values)
-        return cls(c, t, lever, top, sb * t, ttol * t, otol * c, move * c, step * t, nmm * c,
-                   ndeg * t, mu, sat * c)
+        return cls(*(float(v) for v in decode_contexts(np.asarray(values, dtype=float))))
 
 
-CONTEXT_SIZE = len(fields(JointContext))
+CONTEXT_FIELDS: tuple[str, ...] = tuple(f.name for f in fields(JointContext))
+CONTEXT_SIZE = len(CONTEXT_FIELDS)
+#: Encoded context components in units of the max tilt, of the clearance, or raw.
+_BY_TILT = [CONTEXT_FIELDS.index(n) for n in ("springback_deg", "tilt_tol_deg",
+                                               "max_tilt_step_deg", "noise_deg")]
+_BY_CLEARANCE = [CONTEXT_FIELDS.index(n) for n in ("offset_tol_mm", "max_move_mm", "noise_mm",
+                                                    "servo_saturation_mm")]
+
+
+def decode_contexts(encoded: np.ndarray) -> np.ndarray:
+    """``JointContext.encode`` rows, float [..., 13], back to physical units (field
+    order of ``JointContext``); works on one row or a batch."""
+    out = np.array(encoded, dtype=float)
+    c, t = out[..., 0:1], out[..., 1:2]
+    out[..., _BY_TILT] *= t
+    out[..., _BY_CLEARANCE] *= c
+    return out
 
 
 @dataclass(frozen=True)
@@ -181,6 +194,16 @@ class ObservationLayout:
         v = np.asarray(obs, dtype=float)[self._frames_at:self._frames_at + 4]
         return Pose(*(float(x) for x in v * ctx.pose_scales()))
 
+    def decode_batch(self, obs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Observations float [N, size] -> the best estimates [N, 4] (deg, mm; the newest
+        frame without an estimate) and the contexts [N, 13] in physical units
+        (``JointContext`` field order)."""
+        obs = np.asarray(obs, dtype=float).reshape(-1, self.size)
+        contexts = decode_contexts(obs[:, self._context_at:])
+        at = 0 if self.estimate else self._frames_at
+        scales = contexts[:, [1, 1, 0, 0]]  # max tilt, max tilt, clearance, clearance
+        return obs[:, at:at + 4] * scales, contexts
+
     def best_estimate(self, obs: np.ndarray, context: JointContext | None = None) -> Pose:
         """The station's estimate (deg, mm), or the newest frame if the layout has none."""
         ctx = context or self.context(obs)
@@ -190,4 +213,5 @@ class ObservationLayout:
         return Pose(*(float(x) for x in v))
 
 
-__all__ = ["CONTEXT_SIZE", "OBS_BOUND", "JointContext", "ObservationLayout"]
+__all__ = ["CONTEXT_FIELDS", "CONTEXT_SIZE", "OBS_BOUND", "JointContext", "ObservationLayout",
+           "decode_contexts"]
