@@ -260,7 +260,7 @@ def plot_steps(data: ReportData) -> Figure:
                 color=colours[label], label=f"{label} ({len(seated)} seated)")
     if not data.results["success"].any():
         ax.text(0.5, 0.5, "no episode seated", transform=ax.transAxes, ha="center")
-    ax.set_xlabel("steps to seat")
+    ax.set_xlabel("moves to seat")
     ax.set_ylabel("episodes")
     ax.legend(fontsize=8)
     return fig
@@ -391,9 +391,10 @@ PLOTS: tuple[tuple[str, str, str, Callable[[ReportData], Figure]], ...] = (
      "Share of episodes seated within tolerance; whiskers: 95 % Wilson score interval.",
      plot_success_rate),
     ("outcomes", "Outcomes", "How each episode ended: success, jam (hole-wall force above "
-     "the limit), socket slip, time limit, plant error.", plot_outcomes),
-    ("steps_to_seat", "Steps to seat", "Environment steps until the bolt was within "
-     "tolerance (successful episodes only).", plot_steps),
+     "the limit), socket slip, false accept (measured acceptance of a pose out of "
+     "tolerance), time limit, plant error.", plot_outcomes),
+    ("steps_to_seat", "Moves to seat", "Shaft moves (environment steps) until the episode "
+     "ended as corrected (successful episodes only).", plot_steps),
     ("final_errors", "Final error against tolerance", "Final true posture per episode; "
      "dashed: the scenario's success region (tilt: both angles within the box; offset: "
      "radial offset within the circle).", plot_final_errors),
