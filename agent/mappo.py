@@ -108,6 +108,9 @@ class AlgoConfig:
     or ``model`` (the contact-aware controller, ``agent.prior.ModelPrior``)."""
     residual: bool = False
     """Warm start: the policy's magnitudes are a residual on the model prior's."""
+    move_cost: float | None = None
+    """Reward cost per move (``episode.move_cost``: cycle time) for training; None keeps
+    each scenario's own."""
     history: int = 1
     """Vision frames and moves in the observation (``twin.observation``)."""
     estimate: bool = True
@@ -133,6 +136,9 @@ class AlgoConfig:
         if self.residual and (self.prior_source != "model" or self.action_type != "tree"):
             raise ValueError(f"{where}: residual needs prior_source 'model' and tree actions")
         ObservationLayout(self.history, self.estimate)  # raises for a bad history
+        if self.move_cost is not None and not 0.0 <= self.move_cost <= 1.0:
+            raise ValueError(f"{where}: move_cost = {self.move_cost}: expected None or a "
+                             "number in [0, 1]")
         if self.reward not in REWARDS:
             raise ValueError(f"{where}: reward = {self.reward!r}: expected one of "
                              f"{tuple(REWARDS)}")

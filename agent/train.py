@@ -513,7 +513,8 @@ def train(scenario_path: str | os.PathLike[str] | Sequence[str | os.PathLike[str
     num_steps = max(1, algo.ppo.batch_size // num_envs) if num_steps is None else num_steps
     _check_args(total_steps, seed, num_envs, num_steps, eval_every, eval_episodes, stop_after)
     paths = _scenario_paths(scenario_path)
-    scenarios = [_with_episode(load_scenario(p), algo.reward, acceptance) for p in paths]
+    scenarios = [_with_episode(load_scenario(p), algo.reward, acceptance, algo.move_cost)
+                 for p in paths]
     algo = _scaled_ppo(algo, num_envs, num_steps, total_steps, seed)
     label = scenarios[0].name if len(scenarios) == 1 else "library"
     run_dir = Path(run_dir or Path("runs") / f"{label}-{algo.name}-s{seed}")
@@ -572,9 +573,13 @@ def _scenario_paths(spec: str | os.PathLike[str] | Sequence[str | os.PathLike[st
     return paths
 
 
-def _with_episode(scenario: Scenario, reward: str, acceptance: str | None) -> Scenario:
-    """The scenario with the algorithm's reward (and an acceptance rule, if given)."""
+def _with_episode(scenario: Scenario, reward: str, acceptance: str | None,
+                  move_cost: float | None = None) -> Scenario:
+    """The scenario with the algorithm's reward (and move cost, and an acceptance rule, if
+    given)."""
     update: dict[str, Any] = {"reward": reward}
+    if move_cost is not None:
+        update["move_cost"] = move_cost
     if acceptance is not None:
         if acceptance not in ("true_state", "measured"):
             raise ValueError(f"train: acceptance = {acceptance!r}: expected true_state or "

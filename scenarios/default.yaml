@@ -58,6 +58,7 @@ episode:
   step_time_s: 0.05         # vision frame + servo move per decision
   reward: adaptive          # paper eq. (16); baselines: linear, sparse, hierarchical
   reward_normalisation: clearance  # paper eq. (20) uses 90 deg / hole radius ("paper")
+  move_cost: 0.0            # reward cost per move (cycle time); algorithms may set their own
   rotation_model: contact   # M = approach the wall and pivot (twin/kinematics.py); or lever
   acceptance: true_state    # episode ends when the true pose is in tolerance; or measured
   acceptance_z: 2.0         # measured: estimate + 2 sigma inside the tolerances

@@ -29,8 +29,9 @@ engagement position.
 ## Reward
 ``scenario.episode.reward`` of ``twin.rewards`` on the posture loss (2-norm of the true
 posture normalised by ``reward_normalisation``); adaptive (paper eq. 16):
-``cos(pi L / (2 L_max)) - 1``. On failure the step also gets ``-1`` per remaining step
-(the worst per-step reward), so failing early never pays.
+``cos(pi L / (2 L_max)) - 1``, minus ``episode.move_cost`` per move (the station's cycle
+time; 0 by default). On failure the step also gets the worst per-step reward for each
+remaining step, so failing early never pays.
 
 ## Starting state
 A pose drawn from ``scenario.initial_pose`` (feasible in the clearance), bolt at rest,
@@ -259,9 +260,9 @@ class BoltPostureEnv(gym.Env[np.ndarray, Any]):
             failure = "false_accept"
         success = failure is None and accepted and in_tolerance
         loss = self._loss(out.pose)
-        reward = float(self._joints[self._index].reward(loss, success=success))
+        reward = float(self._joints[self._index].reward(loss, success=success)) - ep.move_cost
         if failure and ep.reward != "sparse":
-            reward -= remaining
+            reward -= remaining * (1.0 + ep.move_cost)
         terminated = success or failure is not None
         truncated = not terminated and self._steps >= self.max_steps
         info = self._info(out, failure=failure, success=success, accepted=accepted)

@@ -404,6 +404,10 @@ class EpisodeConfig(_Section):
     """Reward mechanism by name (see ``twin.rewards.REWARDS``)."""
     reward_normalisation: NormalisationName = "clearance"
     """Posture-loss scales: paper (90 deg, hole radius) or clearance (max tilt, clearance)."""
+    move_cost: float = Field(0.0, ge=0, le=1)
+    """Subtracted from the reward for every move: the station's cycle time. The shaped
+    rewards are flat near the goal (the adaptive one is about -0.01 a step there), so
+    without it a learner gains almost nothing by finishing a move earlier."""
     rotation_model: Literal["contact", "lever"] = "contact"
     """What the rotation and translation actions mean: contact (approach the wall, pivot
     about the hole edge; translate without touching) or lever (rotation = the lever move

@@ -242,12 +242,17 @@ def test_the_env_truncates_at_max_steps_itself() -> None:
     env.close()
 
 
-def test_reward_mechanism_by_name() -> None:
+def test_reward_mechanism_by_name_and_the_move_cost() -> None:
     env = BoltPostureEnv(with_episode(SCENARIO, reward="sparse"), action_type="shaft",
                          plant="inprocess")
     env.reset(seed=0, options={"pose": (1.0, 0.0, -0.2, 0.0)})
     _, reward, terminated, _, _ = env.step(np.zeros(2, np.float32))
     assert reward == 0.0 and not terminated
+    costly = BoltPostureEnv(with_episode(SCENARIO, reward="sparse", move_cost=0.05),
+                            action_type="shaft", plant="inprocess")
+    costly.reset(seed=0, options={"pose": (1.0, 0.0, -0.2, 0.0)})
+    _, reward, _, _, _ = costly.step(np.zeros(2, np.float32))
+    assert reward == pytest.approx(-0.05)
 
 
 # --------------------------------------------------------------------------- scenarios
