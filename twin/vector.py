@@ -31,6 +31,38 @@ EnvFactory = Callable[[], gym.Env[Any, Any]]
 RESTART_SEED_STRIDE = 1_000_003
 
 
+def step_autoreset(env: gym.Env[Any, Any], action: Any) -> tuple[Any, Any, bool, bool,
+                                                                  dict[str, Any]]:
+    """``env.step``; an episode that ends is reset in the same step (``SAME_STEP``)."""
+    obs, reward, terminated, truncated, info = env.step(action)
+    if terminated or truncated:
+        final = {"final_obs": obs, "final_info": info}
+        obs, info = env.reset()
+        info = {**info, **final}
+    return obs, reward, terminated, truncated, info
+
+
+def lost_episode(obs: Any, reset_info: dict[str, Any], error: str
+                 ) -> tuple[Any, float, bool, bool, dict[str, Any]]:
+    """The step result of an episode cut short by a lost worker: truncated,
+    ``failure = "worker_crash"``, and already the replacement's first observation."""
+    return obs, 0.0, False, True, {**reset_info, "final_obs": obs,
+                                   "final_info": {"failure": "worker_crash", "error": error}}
+
+
+def stream_seed(seed: int | None, restarts: int) -> int | None:
+    """Reset seed of a replacement worker: offset, so it never replays the crashed episode."""
+    return None if seed is None else seed + RESTART_SEED_STRIDE * restarts
+
+
+def parse_reset_seeds(seed: int | Sequence[int | None] | None, num_envs: int
+                      ) -> list[int | None]:
+    """One int (env ``i`` gets ``seed + i``), one seed per env, or None."""
+    if isinstance(seed, Sequence):
+        return list(seed)
+    return [None if seed is None else seed + i for i in range(num_envs)]
+
+
 def _worker(pipe: Connection, factory: EnvFactory) -> None:
     env = factory()
     try:
@@ -39,12 +71,7 @@ def _worker(pipe: Connection, factory: EnvFactory) -> None:
             if command == "reset":
                 pipe.send(env.reset(**data))
             elif command == "step":
-                obs, reward, terminated, truncated, info = env.step(data)
-                if terminated or truncated:  # same-step autoreset
-                    final = {"final_obs": obs, "final_info": info}
-                    obs, info = env.reset()
-                    info = {**info, **final}
-                pipe.send((obs, reward, terminated, truncated, info))
+                pipe.send(step_autoreset(env, data))
             elif command == "spaces":
                 pipe.send((env.observation_space, env.action_space))
             elif command == "close":
@@ -66,7 +93,42 @@ def _per_env_options(options: dict[str, Any] | Sequence[dict[str, Any] | None] |
     return per_env
 
 
-class ProcessVectorEnv(VectorEnv):  # type: ignore[misc]
+class WorkerVectorEnv(VectorEnv):  # type: ignore[misc]
+    """What the worker backends share: spaces, batching of per-env results, same-step
+    autoreset metadata. Subclasses ship each env's reset/step to its worker."""
+
+    def _set_spaces(self, observation_space: gym.Space[Any], action_space: gym.Space[Any]
+                    ) -> None:
+        self.single_observation_space, self.single_action_space = (observation_space,
+                                                                   action_space)
+        self.observation_space = batch_space(observation_space, self.num_envs)
+        self.action_space = batch_space(action_space, self.num_envs)
+        self.metadata = {"autoreset_mode": AutoresetMode.SAME_STEP}
+        self.closed = False
+
+    def _gather_resets(self, results: Sequence[tuple[Any, dict[str, Any]]]
+                       ) -> tuple[Any, dict[str, Any]]:
+        infos: dict[str, Any] = {}
+        for i, (_, info) in enumerate(results):
+            infos = self._add_info(infos, info, i)
+        return self._batch([o for o, _ in results]), infos
+
+    def _gather_steps(self, results: Sequence[tuple[Any, Any, bool, bool, dict[str, Any]]]
+                      ) -> tuple[Any, np.ndarray, np.ndarray, np.ndarray, dict[str, Any]]:
+        infos: dict[str, Any] = {}
+        for i, result in enumerate(results):
+            infos = self._add_info(infos, result[4], i)
+        columns = list(zip(*results, strict=True))
+        return (self._batch(list(columns[0])), np.array(columns[1], dtype=np.float64),
+                np.array(columns[2], dtype=np.bool_), np.array(columns[3], dtype=np.bool_),
+                infos)
+
+    def _batch(self, obs: list[Any]) -> Any:
+        out = create_empty_array(self.single_observation_space, self.num_envs)
+        return concatenate(self.single_observation_space, obs, out)
+
+
+class ProcessVectorEnv(WorkerVectorEnv):
     """``num_envs`` environments from picklable factories, one process each."""
 
     def __init__(self, factories: Sequence[EnvFactory], context: str = "spawn") -> None:
@@ -80,11 +142,7 @@ class ProcessVectorEnv(VectorEnv):  # type: ignore[misc]
         for i in range(self.num_envs):
             self._start(i)
         self._pipes[0].send(("spaces", None))  # type: ignore[union-attr]
-        self.single_observation_space, self.single_action_space = self._pipes[0].recv()  # type: ignore[union-attr]
-        self.observation_space = batch_space(self.single_observation_space, self.num_envs)
-        self.action_space = batch_space(self.single_action_space, self.num_envs)
-        self.metadata = {"autoreset_mode": AutoresetMode.SAME_STEP}
-        self.closed = False
+        self._set_spaces(*self._pipes[0].recv())  # type: ignore[union-attr]
 
     def _start(self, i: int) -> None:
         parent, child = self._ctx.Pipe()
@@ -102,8 +160,7 @@ class ProcessVectorEnv(VectorEnv):  # type: ignore[misc]
                     self.restarts[i])
         self._pipes[i].close()  # type: ignore[union-attr]
         self._start(i)
-        seed = None if self._seeds[i] is None else (self._seeds[i] + RESTART_SEED_STRIDE
-                                                     * self.restarts[i])
+        seed = stream_seed(self._seeds[i], self.restarts[i])
         self._pipes[i].send(("reset", {"seed": seed}))  # type: ignore[union-attr]
         return self._pipes[i].recv()  # type: ignore[union-attr]
 
@@ -112,48 +169,30 @@ class ProcessVectorEnv(VectorEnv):  # type: ignore[misc]
               ) -> tuple[Any, dict[str, Any]]:
         """Reset every env. ``seed``: one int (env ``i`` gets ``seed + i``) or one per env;
         ``options``: one dict for all envs, or one dict (or None) per env."""
-        seeds = (list(seed) if isinstance(seed, Sequence)
-                 else [None if seed is None else seed + i for i in range(self.num_envs)])
-        self._seeds = seeds
+        seeds = self._seeds = parse_reset_seeds(seed, self.num_envs)
         per_env = _per_env_options(options, self.num_envs)
         for i, pipe in enumerate(self._pipes):
             pipe.send(("reset", {"seed": seeds[i], "options": per_env[i]}))  # type: ignore[union-attr]
-        obs, infos = [], {}
+        results = []
         for i, pipe in enumerate(self._pipes):
             try:
-                o, info = pipe.recv()  # type: ignore[union-attr]
+                results.append(pipe.recv())  # type: ignore[union-attr]
             except (EOFError, ConnectionResetError):
-                o, info = self._replace(i)
-            obs.append(o)
-            infos = self._add_info(infos, info, i)
-        return self._batch(obs), infos
+                results.append(self._replace(i))
+        return self._gather_resets(results)
 
     def step(self, actions: Any) -> tuple[Any, np.ndarray, np.ndarray, np.ndarray,
                                           dict[str, Any]]:
         unbatched = list(gym.vector.utils.iterate(self.action_space, actions))
         for pipe, action in zip(self._pipes, unbatched, strict=True):
             pipe.send(("step", action))  # type: ignore[union-attr]
-        obs, rewards, terms, truncs, infos = [], [], [], [], {}
+        results = []
         for i, pipe in enumerate(self._pipes):
             try:
-                o, r, term, trunc, info = pipe.recv()  # type: ignore[union-attr]
+                results.append(pipe.recv())  # type: ignore[union-attr]
             except (EOFError, ConnectionResetError):
-                o, reset_info = self._replace(i)
-                r, term, trunc = 0.0, False, True
-                info = {**reset_info, "final_obs": o,
-                        "final_info": {"failure": "worker_crash",
-                                       "error": f"worker {i} died; replaced"}}
-            obs.append(o)
-            rewards.append(r)
-            terms.append(term)
-            truncs.append(trunc)
-            infos = self._add_info(infos, info, i)
-        return (self._batch(obs), np.array(rewards, dtype=np.float64),
-                np.array(terms, dtype=np.bool_), np.array(truncs, dtype=np.bool_), infos)
-
-    def _batch(self, obs: list[Any]) -> Any:
-        out = create_empty_array(self.single_observation_space, self.num_envs)
-        return concatenate(self.single_observation_space, obs, out)
+                results.append(lost_episode(*self._replace(i), f"worker {i} died; replaced"))
+        return self._gather_steps(results)
 
     def close_extras(self, **kwargs: Any) -> None:
         for pipe, proc in zip(self._pipes, self._procs, strict=True):
