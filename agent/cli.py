@@ -4,7 +4,7 @@
     bolttwin train --scenario FILE [FILE ...] --algo NAME [--steps N] [--seed S]
                    [--envs N] [--run-dir DIR] [--resume] [--plant fmu|inprocess]
                    [--history K] [--no-estimate] [--eval-every N] [--eval-episodes N]
-                   [--no-progress]
+                   [--no-progress] [--ray [ADDRESS]] [--envs-per-worker K]
 
 Several scenario files (or a quoted glob such as ``'scenarios/*.yaml'``) train one policy
 for all of them: each episode draws one.
@@ -63,6 +63,9 @@ def add_train_parser(subparsers: Any) -> argparse.ArgumentParser:
     p.add_argument("--eval-every", type=int, default=10_000, help="env steps between evals")
     p.add_argument("--eval-episodes", type=int, default=20, help="held-out episodes per eval")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.add_argument("--ray", nargs="?", const="", default=None, metavar="ADDRESS",
+                   help="env workers as Ray actors: a local Ray, or the cluster at ADDRESS")
+    p.add_argument("--envs-per-worker", type=int, default=1, help="envs per Ray actor")
     p.set_defaults(func=cmd_train)
     return p
 
@@ -77,7 +80,8 @@ def cmd_train(args: argparse.Namespace) -> int:
                        eval_every=args.eval_every, eval_episodes=args.eval_episodes,
                        resume=args.resume, progress=not args.no_progress,
                        history=args.history, estimate=False if args.no_estimate else None,
-                       acceptance=args.acceptance)
+                       acceptance=args.acceptance, ray_address=args.ray,
+                       envs_per_worker=args.envs_per_worker)
     except KeyboardInterrupt:
         print("\ninterrupted; the checkpoint of the last update is kept: rerun with --resume "
               "to continue", file=sys.stderr)

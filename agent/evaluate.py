@@ -66,6 +66,7 @@ from agent.policies import (
     policy_fingerprint,
 )
 from twin.geometry import POSE_FIELDS
+from twin.ray_vector import RayConnectError, connect_ray, disconnect_ray, import_ray
 from twin.scenario import Scenario, ScenarioError, load_scenario
 
 POSE_NAMES = POSE_FIELDS
@@ -305,39 +306,21 @@ class ProcessBackend:
         pass
 
 
-def _import_ray() -> Any:
-    try:
-        import ray
-    except ImportError as err:
-        raise EvaluateError(f"--ray: Ray is not installed ({err}); expected the optional "
-                            "extra: pip install 'bolttwin[ray]' (or pip install 'ray[default]')"
-                            ) from None
-    return ray
-
-
 class RayBackend:
     """The same task function as Ray remote tasks.
 
     Uses a Ray already initialised in this process (e.g. by a test or a notebook), else
     ``ray.init(address=ADDRESS)``, else a local Ray with ``num_cpus`` CPUs; shuts down
-    only a Ray it started itself.
+    only a Ray it started itself (``twin.ray_vector.connect_ray``, as ``train --ray``).
     """
 
     def __init__(self, address: str | None = None, num_cpus: int | None = None) -> None:
-        self._ray = _import_ray()
+        try:
+            self._ray = import_ray()
+            self._started = connect_ray(address, num_cpus)
+        except RayConnectError as err:
+            raise EvaluateError(str(err)) from None
         self.name = f"Ray at {address}" if address else "local Ray"
-        self._started = False
-        if not self._ray.is_initialized():
-            kwargs: dict[str, Any] = ({"address": address} if address
-                                      else {"num_cpus": num_cpus, "include_dashboard": False})
-            try:
-                self._ray.init(**kwargs)
-            except (ConnectionError, RuntimeError, ValueError) as err:
-                raise EvaluateError(f"--ray {address or ''}: cannot start or reach Ray "
-                                    f"({err}); expected a cluster address such as "
-                                    "auto or ray://HOST:10001, or none for a local Ray"
-                                    ) from None
-            self._started = True
 
     def map(self, fn: Callable[[EvalTask], TaskResult], tasks: Sequence[EvalTask]
             ) -> Iterator[TaskResult]:
@@ -352,9 +335,8 @@ class RayBackend:
                 self._ray.cancel(ref)
 
     def close(self) -> None:
-        if self._started:
-            self._ray.shutdown()
-            self._started = False
+        disconnect_ray(self._started)
+        self._started = False
 
 
 def make_backend(workers: int | None, ray_address: str | None) -> Backend:

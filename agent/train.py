@@ -1,7 +1,8 @@
 """Training of an algorithm of ``agent.mappo`` on the twin, with evaluation, metrics,
 checkpoints and an exact resume.
 
-``train`` runs ``num_envs`` twins in worker processes (``twin.vector.ProcessVectorEnv``),
+``train`` runs ``num_envs`` twins in worker processes (``twin.vector.ProcessVectorEnv``) or
+Ray actors (``twin.ray_vector.RayVectorEnv``, ``ray_address``; same seeds, same results),
 alternates ``PPO.collect`` and ``PPO.update``, evaluates the deterministic policy on
 held-out seeds every ``eval_every`` steps, and after every update writes
 ``run_dir/metrics.csv`` (one row per update), TensorBoard events (if ``tensorboard`` is
@@ -54,8 +55,9 @@ from agent.mappo import PAPER_PRIOR_SIZES, AlgoConfig, get_algorithm, make_agent
 from agent.ppo import PPO, lr_at
 from agent.prior import ModelPrior, PriorReport, load_prior, save_prior
 from twin.env import BoltPostureEnv, PlantKind
+from twin.ray_vector import RayVectorEnv, check_ray_address, connect_ray, disconnect_ray
 from twin.scenario import Scenario, load_scenario
-from twin.vector import ProcessVectorEnv
+from twin.vector import ProcessVectorEnv, WorkerVectorEnv
 
 try:  # optional: TensorBoard logging needs the `tensorboard` package
     from torch.utils.tensorboard import SummaryWriter
@@ -183,6 +185,14 @@ class ReplayRecorder(VectorWrapper):
         super().__init__(env)
         self.states: list[dict[str, Any]] = [{} for _ in range(env.num_envs)]
         self.env_s = 0.0
+        if hasattr(env, "recovery"):  # RayVectorEnv: a lost worker replays, the run goes on
+            env.recovery = self.replay_kwargs
+
+    def replay_kwargs(self, i: int) -> dict[str, Any]:
+        """Reset arguments that replay env ``i``'s episode up to its last step."""
+        state = self.states[i]
+        return {"seed": int(state["stream"]),
+                "options": {"replay": {**state, "actions": list(state["actions"])}}}
 
     def restore(self, states: Sequence[dict[str, Any]]) -> tuple[np.ndarray, dict[str, Any]]:
         """Reset every env into ``states`` by replay; returns the observation batch.
@@ -191,13 +201,14 @@ class ReplayRecorder(VectorWrapper):
         """
         if len(states) != self.num_envs:
             raise ValueError(f"replay: {len(states)} env states for {self.num_envs} envs")
-        seeds = [int(s["stream"]) for s in states]  # a replaced worker continues from these
-        obs, infos = self.env.reset(seed=seeds, options=[{"replay": dict(s)} for s in states])
+        self.states = [{**dict(s), "actions": list(s["actions"])} for s in states]
+        kwargs = [self.replay_kwargs(i) for i in range(self.num_envs)]
+        obs, infos = self.env.reset(seed=[k["seed"] for k in kwargs],
+                                    options=[k["options"] for k in kwargs])
         errors = infos.get("replay_error")
         if errors is not None:
             bad = [f"env {i}: {errors[i]}" for i in np.flatnonzero(infos["_replay_error"])]
             raise ValueError("replay failed: " + "; ".join(bad))
-        self.states = [{**dict(s), "actions": list(s["actions"])} for s in states]
         return obs, infos
 
     def step(self, actions: Any) -> tuple[Any, np.ndarray, np.ndarray, np.ndarray,
@@ -488,7 +499,8 @@ def train(scenario_path: str | os.PathLike[str] | Sequence[str | os.PathLike[str
           env_factory: EnvFactory | None = None,
           prior_sizes: tuple[int, int, int] = PAPER_PRIOR_SIZES,
           stop_after: int | None = None, history: int | None = None,
-          estimate: bool | None = None, acceptance: str | None = None) -> TrainResult:
+          estimate: bool | None = None, acceptance: str | None = None,
+          ray_address: str | None = None, envs_per_worker: int = 1) -> TrainResult:
     """Train ``algo_name`` (``agent.mappo.ALGORITHMS``) for ``total_steps`` env steps.
 
     ``scenario_path``: one scenario file or several (each episode draws one of them: one
@@ -503,6 +515,9 @@ def train(scenario_path: str | os.PathLike[str] | Sequence[str | os.PathLike[str
     ends this call once that many steps are done (a time-boxed chunk; resume continues).
     ``history`` / ``estimate`` override the algorithm's observation layout, ``acceptance``
     (``true_state`` / ``measured``) every scenario's acceptance rule.
+    ``ray_address`` runs the env workers as Ray actors, ``envs_per_worker`` envs each:
+    ``""`` a local Ray, else ``ray.init(address)`` (``HOST:PORT``, ``ray://HOST:PORT``,
+    ``auto``); None (default) one process per env. Both give the same run for a seed.
     """
     algo = get_algorithm(algo_name)
     algo = dataclasses.replace(algo, **{k: v for k, v in (("history", history),
@@ -512,6 +527,10 @@ def train(scenario_path: str | os.PathLike[str] | Sequence[str | os.PathLike[str
     # so the update costs the same per env step with 2 envs as with 8.
     num_steps = max(1, algo.ppo.batch_size // num_envs) if num_steps is None else num_steps
     _check_args(total_steps, seed, num_envs, num_steps, eval_every, eval_episodes, stop_after)
+    if isinstance(envs_per_worker, bool) or not isinstance(envs_per_worker, int) \
+            or envs_per_worker < 1:
+        raise ValueError(f"train: envs_per_worker = {envs_per_worker!r}: expected an integer "
+                         ">= 1")
     paths = _scenario_paths(scenario_path)
     scenarios = [_with_episode(load_scenario(p), algo.reward, acceptance, algo.move_cost)
                  for p in paths]
@@ -522,8 +541,11 @@ def train(scenario_path: str | os.PathLike[str] | Sequence[str | os.PathLike[str
                 "num_steps": num_steps, "total_steps": total_steps, "plant": plant,
                 "eval_every": eval_every, "eval_episodes": eval_episodes,
                 "prior_sizes": list(prior_sizes),
-                "env_factory": None if env_factory is None else repr(env_factory)}
+                "env_factory": None if env_factory is None else repr(env_factory),
+                "workers": "process" if ray_address is None else "ray"}
     run = _Run(run_dir, algo, scenarios, settings)
+    if ray_address is not None:
+        check_ray_address(ray_address)  # before the run folder is made
     fresh_dir = not run_dir.exists()  # a failed run removes the folder it made (no checkpoint)
     data = _prepare_run_dir(run, resume)
     base: EnvFactory = env_factory or functools.partial(
@@ -532,7 +554,10 @@ def train(scenario_path: str | os.PathLike[str] | Sequence[str | os.PathLike[str
     torch.set_num_threads(1)  # small networks: threads only contend with the env workers
     envs: ReplayRecorder | None = None
     eval_env: gym.Env[Any, Any] | None = None
+    ray_started = False
     try:
+        if ray_address is not None:  # first: a bad address costs nothing and leaves no folder
+            ray_started = connect_ray(ray_address, math.ceil(num_envs / envs_per_worker))
         eval_env = base()  # also tells the spaces of the env actually trained on
         ppo, report = _make_ppo(run, data, paths, prior_sizes, eval_env)
         if data is not None:
@@ -540,8 +565,8 @@ def train(scenario_path: str | os.PathLike[str] | Sequence[str | os.PathLike[str
         if not eval_episodes:
             eval_env.close()
             eval_env = None
-        envs = ReplayRecorder(ProcessVectorEnv(
-            [functools.partial(_worker_env, base, seed, i) for i in range(num_envs)]))
+        factories = [functools.partial(_worker_env, base, seed, i) for i in range(num_envs)]
+        envs = ReplayRecorder(_worker_envs(factories, ray_address, envs_per_worker))
         _start_rollouts(run, ppo, envs, data)
         run.open_writer(ppo.global_step if data is not None else None)
         _loop(run, ppo, envs, eval_env, stop_after, progress)
@@ -555,9 +580,18 @@ def train(scenario_path: str | os.PathLike[str] | Sequence[str | os.PathLike[str
                     closable.close()
         if fresh_dir:
             _discard_unused_run_dir(run)
+        disconnect_ray(ray_started)
     t = run.timing
     return TrainResult(run_dir, algo.name, seed, ppo.global_step, total_steps, run.metrics,
                        run.evals, t["wall_s"], t["env_s"], t["agent_s"], t["eval_s"], report)
+
+
+def _worker_envs(factories: list[EnvFactory], ray_address: str | None,
+                 envs_per_worker: int) -> WorkerVectorEnv:
+    """The env workers: one process per env, or Ray actors of ``envs_per_worker`` envs."""
+    if ray_address is None:
+        return ProcessVectorEnv(factories)
+    return RayVectorEnv(factories, envs_per_worker)
 
 
 def _scenario_paths(spec: str | os.PathLike[str] | Sequence[str | os.PathLike[str]]

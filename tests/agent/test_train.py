@@ -276,3 +276,16 @@ def test_summary_shows_the_learning_curve() -> None:
     assert "training loop 100 s (200 env steps/s)" in text and "5.0% of it" in text
     assert "runs/x" in text
     assert "92%" in text
+
+
+def test_cli_ray_with_an_unreachable_address_is_one_error_and_leaves_no_folder(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    pytest.importorskip("ray", reason="Ray is the optional extra bolttwin[ray]")
+    run_dir = tmp_path / "new" / "run"
+    assert cli.main(["train", "--scenario", str(SCENARIO), "--algo", "ppo", "--steps", "64",
+                     "--envs", "2", "--ray", "127.0.0.1:1", "--run-dir", str(run_dir),
+                     "--no-progress"]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("error: --ray 127.0.0.1:1: cannot reach the Ray cluster"), err
+    assert "Traceback" not in err and len(err.strip().splitlines()) == 1
+    assert not (tmp_path / "new").exists()

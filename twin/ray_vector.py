@@ -1,0 +1,304 @@
+"""Vector of environments whose workers are Ray actors, on a local Ray or a cluster.
+
+``RayVectorEnv`` has the interface and semantics of ``twin.vector.ProcessVectorEnv``
+(Gymnasium 1.x, ``AutoresetMode.SAME_STEP``, per-env reset seeds and options): the learner
+stays in this process and only the env workers move, ``envs_per_actor`` envs per actor.
+Each actor asks for one CPU, or its share of the cluster's CPUs if the cluster has fewer
+CPUs than actors (so actors never wait for resources), scheduled ``SPREAD`` over nodes.
+
+A lost actor (``ray.kill``, its process or node died) is replaced and logged with Ray's
+reason. What happens to the interrupted episodes of its envs:
+
+* With ``recovery`` set (``agent.train.ReplayRecorder`` sets it): the replacement resets
+  every env of the actor with ``recovery(i)``, the reset arguments that replay env ``i``'s
+  current episode from its seed up to the step that was lost (``SeededEpisodes``' replay
+  option), then runs that step again. The twin is deterministic given the seed and the
+  actions, so the run goes on **identically**: observations, rewards, episode seeds,
+  learning curve and weights equal those of a run without the loss. Not identical: the
+  wall-clock columns, ``restarts`` and the log.
+* If the replacement is lost as well (an episode that kills its worker, e.g. an FMU that
+  aborts the process, would do so on every replay), or the replay does not reproduce, or
+  ``recovery`` is None: as ``ProcessVectorEnv`` does, the episode is reported truncated
+  with ``info["final_info"]["failure"] = "worker_crash"`` and the env continues from a new
+  seed stream (``stream_seed``); from there on the run differs from one without the loss.
+  With several envs per actor, every env of that actor is cut this way.
+
+A loss during ``reset`` repeats the same reset once on a replacement (the same episodes),
+then falls back to the new stream.
+
+Ray is optional (``bolttwin[ray]``); ``connect_ray`` starts or joins it with clear errors.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import gc
+import logging
+import os
+import socket
+from collections.abc import Callable, Sequence
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+
+from twin.vector import (
+    EnvFactory,
+    WorkerVectorEnv,
+    _per_env_options,
+    lost_episode,
+    parse_reset_seeds,
+    step_autoreset,
+    stream_seed,
+)
+
+log = logging.getLogger(__name__)
+#: Seconds to wait for a TCP connection to a cluster address before calling it unreachable.
+PROBE_TIMEOUT_S = 5.0
+#: Seconds the actors get to close their envs (and remove FMU folders) before ray.kill.
+CLOSE_TIMEOUT_S = 30.0
+StepResult = tuple[Any, Any, bool, bool, dict[str, Any]]
+
+
+class RayConnectError(ValueError):
+    """Ray is not installed, or the cluster address cannot be reached."""
+
+
+def import_ray() -> Any:
+    """The ``ray`` module, or ``RayConnectError`` saying how to install it."""
+    try:
+        import ray
+    except ImportError as err:
+        raise RayConnectError(f"--ray: Ray is not installed ({err}); expected the optional "
+                              "extra: pip install 'bolttwin[ray]' (or pip install "
+                              "'ray[default]')") from None
+    return ray
+
+
+def _host_port(address: str) -> tuple[str, int] | None:
+    """``(host, port)`` of ``HOST:PORT`` or ``ray://HOST:PORT``; None for ``auto`` etc."""
+    rest = address.removeprefix("ray://")
+    host, sep, port = rest.rpartition(":")
+    if not sep or not port.isdigit():
+        return None
+    return host.strip("[]"), int(port)
+
+
+def check_ray_address(address: str | None) -> None:
+    """``RayConnectError`` if Ray is missing or ``address`` (None: a local Ray) is a
+    ``HOST:PORT`` that accepts no connection; cheap, for checks before any work starts.
+    ``ray.init`` would retry an unreachable address for minutes."""
+    import_ray()
+    if not address:
+        return
+    target = _host_port(address)
+    if target is None:
+        return
+    try:
+        socket.create_connection(target, timeout=PROBE_TIMEOUT_S).close()
+    except OSError as err:
+        raise RayConnectError(f"--ray {address}: cannot reach the Ray cluster "
+                              f"({err.strerror or err}); expected the address of a running "
+                              "head node (ray start --head), such as HOST:6379, "
+                              "ray://HOST:10001 or auto") from None
+
+
+def connect_ray(address: str | None, num_cpus: int | None = None) -> bool:
+    """Join the Ray at ``address`` (``HOST:PORT``, ``ray://HOST:PORT``, ``auto``), or start a
+    local one with ``num_cpus`` CPUs; a Ray already initialised in this process is used as
+    it is. True if this call started or joined Ray (then the caller shuts it down)."""
+    ray = import_ray()
+    if ray.is_initialized():
+        return False
+    check_ray_address(address)
+    kwargs: dict[str, Any] = ({"address": address} if address
+                              else {"num_cpus": num_cpus, "include_dashboard": False})
+    try:
+        ray.init(log_to_driver=False, **kwargs)
+    except (ConnectionError, RuntimeError, ValueError) as err:
+        raise RayConnectError(f"--ray {address or ''}: cannot start or reach Ray ({err}); "
+                              "expected a cluster address such as auto, HOST:6379 or "
+                              "ray://HOST:10001, or none for a local Ray") from None
+    return True
+
+
+def disconnect_ray(started: bool) -> None:
+    """Shut down Ray if ``connect_ray`` started or joined it."""
+    if started:
+        import_ray().shutdown()
+
+
+class _EnvActor:
+    """Holds a few envs in one Ray worker process (made a Ray actor by ``RayVectorEnv``)."""
+
+    def __init__(self, factories: Sequence[EnvFactory]) -> None:
+        self._envs = [factory() for factory in factories]
+
+    def spaces(self) -> tuple[gym.Space[Any], gym.Space[Any]]:
+        return self._envs[0].observation_space, self._envs[0].action_space
+
+    def pid(self) -> int:
+        return os.getpid()
+
+    def reset(self, kwargs: Sequence[dict[str, Any]]) -> list[tuple[Any, dict[str, Any]]]:
+        return [env.reset(**kw) for env, kw in zip(self._envs, kwargs, strict=True)]
+
+    def step(self, actions: Sequence[Any]) -> list[StepResult]:
+        return [step_autoreset(env, a) for env, a in zip(self._envs, actions, strict=True)]
+
+    def close(self) -> None:
+        """Close the envs and delete their FMU extractions now: ``ray.kill`` follows, and a
+        killed process runs no exit handlers (which is where a closed FMU's folder goes)."""
+        for env in self._envs:
+            env.close()
+        self._envs.clear()
+        gc.collect()  # the FMU objects' finalizers remove their extraction folders
+        from twin.fmu import sweep_stale_extractions
+
+        sweep_stale_extractions()  # and those of actors killed earlier on this node
+
+
+class _Lost(Exception):
+    """An actor died; ``reason`` is Ray's last line about it."""
+
+    def __init__(self, reason: str) -> None:
+        super().__init__(reason)
+        self.reason = reason
+
+
+def _reason(err: Exception) -> str:
+    """Ray's reason for an actor's death: its last line, without the troubleshooting list."""
+    reason = str(err).strip().splitlines()[-1].split(" Some common causes")[0]
+    return reason if len(reason) <= 200 else reason[:197] + "..."
+
+
+class RayVectorEnv(WorkerVectorEnv):
+    """``num_envs`` environments from picklable factories, ``envs_per_actor`` per Ray actor.
+
+    Ray must be initialised (``connect_ray``). ``recovery(i)``: reset keyword arguments that
+    bring env ``i`` back to its state before the current step (see the module docstring).
+    """
+
+    def __init__(self, factories: Sequence[EnvFactory], envs_per_actor: int = 1) -> None:
+        if envs_per_actor < 1:
+            raise ValueError(f"envs_per_actor = {envs_per_actor}: expected >= 1")
+        self._ray = import_ray()
+        self._factories = list(factories)
+        self.num_envs = len(self._factories)
+        self.groups = [list(range(k, min(k + envs_per_actor, self.num_envs)))
+                       for k in range(0, self.num_envs, envs_per_actor)]
+        cpus = self._ray.cluster_resources().get("CPU", 1.0)
+        self._actor_cls = self._ray.remote(
+            num_cpus=min(1.0, cpus / len(self.groups)), max_restarts=0,
+            scheduling_strategy="SPREAD")(_EnvActor)
+        self._actors = [self._spawn(g) for g in range(len(self.groups))]
+        self._seeds: list[int | None] = [None] * self.num_envs
+        self.restarts = [0] * self.num_envs
+        self.losses: list[str] = []
+        self.recovery: Callable[[int], dict[str, Any]] | None = None
+        self._set_spaces(*self._get(self._actors[0].spaces.remote()))
+
+    # ---------------------------------------------------------------- actors
+    def _spawn(self, g: int) -> Any:
+        return self._actor_cls.remote([self._factories[i] for i in self.groups[g]])
+
+    def _get(self, ref: Any) -> Any:
+        try:
+            return self._ray.get(ref)
+        except self._ray.exceptions.RayActorError as err:
+            raise _Lost(_reason(err)) from None
+
+    def _replace(self, g: int, reason: str) -> None:
+        for i in self.groups[g]:
+            self.restarts[i] += 1
+        self.losses.append(reason)
+        log.warning("Ray env worker of envs %s lost (%s); starting replacement #%d",
+                    self.groups[g], reason, self.restarts[self.groups[g][0]])
+        with contextlib.suppress(Exception):  # it is gone already, or going
+            self._ray.kill(self._actors[g], no_restart=True)
+        self._actors[g] = self._spawn(g)
+
+    def worker_pids(self) -> list[int]:
+        """Process id of every actor (they run on the nodes Ray chose)."""
+        return [self._get(a.pid.remote()) for a in self._actors]
+
+    # ---------------------------------------------------------------- reset
+    def reset(self, *, seed: int | Sequence[int | None] | None = None,
+              options: dict[str, Any] | Sequence[dict[str, Any] | None] | None = None
+              ) -> tuple[Any, dict[str, Any]]:
+        """Reset every env. ``seed``: one int (env ``i`` gets ``seed + i``) or one per env;
+        ``options``: one dict for all envs, or one dict (or None) per env."""
+        seeds = self._seeds = parse_reset_seeds(seed, self.num_envs)
+        per_env = _per_env_options(options, self.num_envs)
+        kwargs = [{"seed": s, "options": o} for s, o in zip(seeds, per_env, strict=True)]
+        refs = [a.reset.remote([kwargs[i] for i in group])
+                for a, group in zip(self._actors, self.groups, strict=True)]
+        results: list[Any] = [None] * self.num_envs
+        for g, ref in enumerate(refs):
+            try:
+                out = self._get(ref)
+            except _Lost as lost:
+                out = self._reset_again(g, [kwargs[i] for i in self.groups[g]], lost.reason)
+            for i, result in zip(self.groups[g], out, strict=True):
+                results[i] = result
+        return self._gather_resets(results)
+
+    def _reset_again(self, g: int, kwargs: list[dict[str, Any]], reason: str
+                     ) -> list[tuple[Any, dict[str, Any]]]:
+        self._replace(g, reason)
+        try:
+            return self._get(self._actors[g].reset.remote(kwargs))  # the same episodes
+        except _Lost as lost:
+            return self._new_stream(g, lost.reason)
+
+    def _new_stream(self, g: int, reason: str) -> list[tuple[Any, dict[str, Any]]]:
+        self._replace(g, reason)
+        return self._reset_new_streams(g)
+
+    def _reset_new_streams(self, g: int) -> list[tuple[Any, dict[str, Any]]]:
+        """Group ``g``'s envs from new seed streams (never the lost episodes again)."""
+        kwargs = [{"seed": stream_seed(self._seeds[i], self.restarts[i])} for i in self.groups[g]]
+        return self._get(self._actors[g].reset.remote(kwargs))
+
+    # ---------------------------------------------------------------- step
+    def step(self, actions: Any) -> tuple[Any, np.ndarray, np.ndarray, np.ndarray,
+                                          dict[str, Any]]:
+        unbatched = list(gym.vector.utils.iterate(self.action_space, actions))
+        per_actor = [[unbatched[i] for i in group] for group in self.groups]
+        refs = [a.step.remote(acts) for a, acts in zip(self._actors, per_actor, strict=True)]
+        results: list[Any] = [None] * self.num_envs
+        for g, ref in enumerate(refs):
+            try:
+                out = self._get(ref)
+            except _Lost as lost:
+                out = self._recover_step(g, per_actor[g], lost.reason)
+            for i, result in zip(self.groups[g], out, strict=True):
+                results[i] = result
+        return self._gather_steps(results)
+
+    def _recover_step(self, g: int, actions: list[Any], reason: str) -> list[StepResult]:
+        """Replay the actor's episodes on a replacement and redo the step; else cut them."""
+        self._replace(g, reason)
+        if self.recovery is not None:
+            try:
+                replayed = self._get(self._actors[g].reset.remote(
+                    [self.recovery(i) for i in self.groups[g]]))
+                if not any("replay_error" in info for _, info in replayed):
+                    return self._get(self._actors[g].step.remote(actions))
+                log.warning("envs %s: the replay did not reproduce; their episodes are cut",
+                            self.groups[g])
+            except _Lost as lost:
+                reason = f"lost again while replaying: {lost.reason}"
+                self._replace(g, reason)
+        return [lost_episode(o, info, f"Ray worker of env {i} lost ({reason}); replaced")
+                for i, (o, info) in zip(self.groups[g], self._reset_new_streams(g), strict=True)]
+
+    # ---------------------------------------------------------------- close
+    def close_extras(self, **kwargs: Any) -> None:
+        """Close every env (its FMU folders go), then end the actors: none is left."""
+        refs = [a.close.remote() for a in self._actors]
+        with contextlib.suppress(Exception):  # a lost actor cannot close; kill it anyway
+            self._ray.wait(refs, num_returns=len(refs), timeout=CLOSE_TIMEOUT_S)
+        for actor in self._actors:
+            with contextlib.suppress(Exception):
+                self._ray.kill(actor, no_restart=True)
