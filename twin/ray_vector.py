@@ -233,15 +233,27 @@ class RayVectorEnv(WorkerVectorEnv):
         kwargs = [{"seed": s, "options": o} for s, o in zip(seeds, per_env, strict=True)]
         refs = [a.reset.remote([kwargs[i] for i in group])
                 for a, group in zip(self._actors, self.groups, strict=True)]
+        outs = self._gather(refs, lambda g, reason: self._reset_again(
+            g, [kwargs[i] for i in self.groups[g]], reason))
+        return self._gather_resets(outs)
+
+    def _gather(self, refs: list[Any], recover: Callable[[int, str], list[Any]]) -> list[Any]:
+        """Per-env results of one call per actor; ``recover(g, reason)`` stands in for the
+        results of a lost actor ``g``. One ``ray.get`` for all while no actor is lost."""
+        try:
+            outs = self._ray.get(refs)
+        except self._ray.exceptions.RayActorError:
+            outs = []
+            for g, ref in enumerate(refs):
+                try:
+                    outs.append(self._get(ref))
+                except _Lost as lost:
+                    outs.append(recover(g, lost.reason))
         results: list[Any] = [None] * self.num_envs
-        for g, ref in enumerate(refs):
-            try:
-                out = self._get(ref)
-            except _Lost as lost:
-                out = self._reset_again(g, [kwargs[i] for i in self.groups[g]], lost.reason)
-            for i, result in zip(self.groups[g], out, strict=True):
+        for group, out in zip(self.groups, outs, strict=True):
+            for i, result in zip(group, out, strict=True):
                 results[i] = result
-        return self._gather_resets(results)
+        return results
 
     def _reset_again(self, g: int, kwargs: list[dict[str, Any]], reason: str
                      ) -> list[tuple[Any, dict[str, Any]]]:
@@ -266,15 +278,8 @@ class RayVectorEnv(WorkerVectorEnv):
         unbatched = list(gym.vector.utils.iterate(self.action_space, actions))
         per_actor = [[unbatched[i] for i in group] for group in self.groups]
         refs = [a.step.remote(acts) for a, acts in zip(self._actors, per_actor, strict=True)]
-        results: list[Any] = [None] * self.num_envs
-        for g, ref in enumerate(refs):
-            try:
-                out = self._get(ref)
-            except _Lost as lost:
-                out = self._recover_step(g, per_actor[g], lost.reason)
-            for i, result in zip(self.groups[g], out, strict=True):
-                results[i] = result
-        return self._gather_steps(results)
+        outs = self._gather(refs, lambda g, reason: self._recover_step(g, per_actor[g], reason))
+        return self._gather_steps(outs)
 
     def _recover_step(self, g: int, actions: list[Any], reason: str) -> list[StepResult]:
         """Replay the actor's episodes on a replacement and redo the step; else cut them."""
