@@ -5,6 +5,9 @@
 stays in this process and only the env workers move, ``envs_per_actor`` envs per actor.
 Each actor asks for one CPU, or its share of the cluster's CPUs if the cluster has fewer
 CPUs than actors (so actors never wait for resources), scheduled ``SPREAD`` over nodes.
+Ray starts, places and watches the actors; the env steps go over a direct connection
+(``multiprocessing.connection`` over TCP, authenticated with a random key) to each actor,
+because an actor method call costs several times an env step's IPC on a loaded machine.
 
 A lost actor (``ray.kill``, its process or node died) is replaced and logged with Ray's
 reason. What happens to the interrupted episodes of its envs:
@@ -35,8 +38,11 @@ import contextlib
 import gc
 import logging
 import os
+import secrets
 import socket
 from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from multiprocessing.connection import Client, Connection, Listener
 from typing import Any
 
 import gymnasium as gym
@@ -55,8 +61,11 @@ from twin.vector import (
 log = logging.getLogger(__name__)
 #: Seconds to wait for a TCP connection to a cluster address before calling it unreachable.
 PROBE_TIMEOUT_S = 5.0
-#: Seconds the actors get to close their envs (and remove FMU folders) before ray.kill.
+#: Seconds the actors get to close their envs (and remove FMU folders) before ray.kill, and
+#: Ray gets to say why an actor whose connection closed has died.
 CLOSE_TIMEOUT_S = 30.0
+#: Seconds between checks, while waiting for an actor's answer, that Ray still has it.
+POLL_S = 1.0
 StepResult = tuple[Any, Any, bool, bool, dict[str, Any]]
 
 
@@ -129,15 +138,38 @@ def disconnect_ray(started: bool) -> None:
 
 
 class _EnvActor:
-    """Holds a few envs in one Ray worker process (made a Ray actor by ``RayVectorEnv``)."""
+    """Holds a few envs in one Ray worker process (made a Ray actor by ``RayVectorEnv``) and
+    serves them over a direct connection: an actor method call costs milliseconds on a
+    loaded machine, a message on an open socket a tenth of that."""
 
-    def __init__(self, factories: Sequence[EnvFactory]) -> None:
+    def __init__(self, factories: Sequence[EnvFactory], authkey: bytes) -> None:
+        import ray
+
         self._envs = [factory() for factory in factories]
+        self._listener = Listener((ray.util.get_node_ip_address(), 0), authkey=authkey)
 
-    def spaces(self) -> tuple[gym.Space[Any], gym.Space[Any]]:
+    def address(self) -> Any:
+        return self._listener.address
+
+    def serve(self) -> None:
+        """Answer the learner's commands until ``close`` (an env's exception ends it, and
+        reaches the learner through this task's result)."""
+        conn = self._listener.accept()
+        try:
+            while True:
+                command, data = conn.recv()
+                if command == "close":
+                    break
+                conn.send(getattr(self, command)(data))
+        finally:
+            conn.close()
+            self._listener.close()
+            self.close()
+
+    def spaces(self, _: Any = None) -> tuple[gym.Space[Any], gym.Space[Any]]:
         return self._envs[0].observation_space, self._envs[0].action_space
 
-    def pid(self) -> int:
+    def pid(self, _: Any = None) -> int:
         return os.getpid()
 
     def reset(self, kwargs: Sequence[dict[str, Any]]) -> list[tuple[Any, dict[str, Any]]]:
@@ -158,6 +190,14 @@ class _EnvActor:
         sweep_stale_extractions()  # and those of actors killed earlier on this node
 
 
+@dataclass
+class _Worker:
+    actor: Any
+    conn: Connection
+    serving: Any
+    """The actor's ``serve`` task: it fails with Ray's reason when the actor dies."""
+
+
 class _Lost(Exception):
     """An actor died; ``reason`` is Ray's last line about it."""
 
@@ -175,8 +215,10 @@ def _reason(err: Exception) -> str:
 class RayVectorEnv(WorkerVectorEnv):
     """``num_envs`` environments from picklable factories, ``envs_per_actor`` per Ray actor.
 
-    Ray must be initialised (``connect_ray``). ``recovery(i)``: reset keyword arguments that
-    bring env ``i`` back to its state before the current step (see the module docstring).
+    Ray must be initialised (``connect_ray``); the learner must reach the nodes' addresses
+    (each actor listens on a free port of its node). ``recovery(i)``: reset keyword
+    arguments that bring env ``i`` back to its state before the current step (see the
+    module docstring).
     """
 
     def __init__(self, factories: Sequence[EnvFactory], envs_per_actor: int = 1) -> None:
@@ -191,22 +233,53 @@ class RayVectorEnv(WorkerVectorEnv):
         self._actor_cls = self._ray.remote(
             num_cpus=min(1.0, cpus / len(self.groups)), max_restarts=0,
             scheduling_strategy="SPREAD")(_EnvActor)
-        self._actors = [self._spawn(g) for g in range(len(self.groups))]
+        self._authkey = secrets.token_bytes(16)
+        self._workers = self._start(range(len(self.groups)))
         self._seeds: list[int | None] = [None] * self.num_envs
         self.restarts = [0] * self.num_envs
         self.losses: list[str] = []
         self.recovery: Callable[[int], dict[str, Any]] | None = None
-        self._set_spaces(*self._get(self._actors[0].spaces.remote()))
+        self._set_spaces(*self._call(0, "spaces", None))
 
     # ---------------------------------------------------------------- actors
-    def _spawn(self, g: int) -> Any:
-        return self._actor_cls.remote([self._factories[i] for i in self.groups[g]])
+    def _start(self, groups: Sequence[int]) -> list[_Worker]:
+        """Actors for ``groups``, all started before the first is waited for."""
+        actors = [self._actor_cls.remote([self._factories[i] for i in self.groups[g]],
+                                         self._authkey) for g in groups]
+        addresses = self._ray.get([a.address.remote() for a in actors])
+        servings = [a.serve.remote() for a in actors]
+        return [_Worker(a, Client(address, authkey=self._authkey), serving)
+                for a, address, serving in zip(actors, addresses, servings, strict=True)]
 
-    def _get(self, ref: Any) -> Any:
+    def _send(self, g: int, command: str, data: Any) -> None:
         try:
-            return self._ray.get(ref)
+            self._workers[g].conn.send((command, data))
+        except OSError:
+            raise _Lost(self._death_reason(g)) from None
+
+    def _recv(self, g: int) -> Any:
+        worker = self._workers[g]
+        try:
+            while not worker.conn.poll(POLL_S):
+                if self._ray.wait([worker.serving], timeout=0)[0]:  # a node gone silently
+                    raise EOFError
+            return worker.conn.recv()
+        except (EOFError, OSError):
+            raise _Lost(self._death_reason(g)) from None
+
+    def _call(self, g: int, command: str, data: Any) -> Any:
+        self._send(g, command, data)
+        return self._recv(g)
+
+    def _death_reason(self, g: int) -> str:
+        """Ray's reason; an exception of the env itself is raised (a bug, not a loss)."""
+        try:
+            self._ray.get(self._workers[g].serving, timeout=CLOSE_TIMEOUT_S)
         except self._ray.exceptions.RayActorError as err:
-            raise _Lost(_reason(err)) from None
+            return _reason(err)
+        except self._ray.exceptions.GetTimeoutError:
+            return "its connection closed"
+        return "its server stopped"
 
     def _replace(self, g: int, reason: str) -> None:
         for i in self.groups[g]:
@@ -214,13 +287,44 @@ class RayVectorEnv(WorkerVectorEnv):
         self.losses.append(reason)
         log.warning("Ray env worker of envs %s lost (%s); starting replacement #%d",
                     self.groups[g], reason, self.restarts[self.groups[g][0]])
+        self._end(self._workers[g])
+        self._workers[g] = self._start([g])[0]
+
+    def _end(self, worker: _Worker) -> None:
+        worker.conn.close()
         with contextlib.suppress(Exception):  # it is gone already, or going
-            self._ray.kill(self._actors[g], no_restart=True)
-        self._actors[g] = self._spawn(g)
+            self._ray.kill(worker.actor, no_restart=True)
+
+    @property
+    def actors(self) -> list[Any]:
+        """The Ray actor handles, one per group of envs (``ray.kill`` one to test a loss)."""
+        return [w.actor for w in self._workers]
 
     def worker_pids(self) -> list[int]:
         """Process id of every actor (they run on the nodes Ray chose)."""
-        return [self._get(a.pid.remote()) for a in self._actors]
+        return [self._call(g, "pid", None) for g in range(len(self.groups))]
+
+    def _broadcast(self, command: str, payloads: Sequence[Any],
+                   recover: Callable[[int, str], list[Any]]) -> list[Any]:
+        """Per-env results of ``command`` sent to every actor at once; ``recover(g,
+        reason)`` stands in for the results of a lost actor ``g``."""
+        lost: dict[int, _Lost] = {}
+        for g, payload in enumerate(payloads):
+            try:
+                self._send(g, command, payload)
+            except _Lost as err:
+                lost[g] = err
+        results: list[Any] = [None] * self.num_envs
+        for g, group in enumerate(self.groups):
+            try:
+                if g in lost:
+                    raise lost[g]
+                out = self._recv(g)
+            except _Lost as err:
+                out = recover(g, err.reason)
+            for i, result in zip(group, out, strict=True):
+                results[i] = result
+        return results
 
     # ---------------------------------------------------------------- reset
     def reset(self, *, seed: int | Sequence[int | None] | None = None,
@@ -231,54 +335,32 @@ class RayVectorEnv(WorkerVectorEnv):
         seeds = self._seeds = parse_reset_seeds(seed, self.num_envs)
         per_env = _per_env_options(options, self.num_envs)
         kwargs = [{"seed": s, "options": o} for s, o in zip(seeds, per_env, strict=True)]
-        refs = [a.reset.remote([kwargs[i] for i in group])
-                for a, group in zip(self._actors, self.groups, strict=True)]
-        outs = self._gather(refs, lambda g, reason: self._reset_again(
-            g, [kwargs[i] for i in self.groups[g]], reason))
+        per_actor = [[kwargs[i] for i in group] for group in self.groups]
+        outs = self._broadcast("reset", per_actor,
+                               lambda g, reason: self._reset_again(g, per_actor[g], reason))
         return self._gather_resets(outs)
-
-    def _gather(self, refs: list[Any], recover: Callable[[int, str], list[Any]]) -> list[Any]:
-        """Per-env results of one call per actor; ``recover(g, reason)`` stands in for the
-        results of a lost actor ``g``. One ``ray.get`` for all while no actor is lost."""
-        try:
-            outs = self._ray.get(refs)
-        except self._ray.exceptions.RayActorError:
-            outs = []
-            for g, ref in enumerate(refs):
-                try:
-                    outs.append(self._get(ref))
-                except _Lost as lost:
-                    outs.append(recover(g, lost.reason))
-        results: list[Any] = [None] * self.num_envs
-        for group, out in zip(self.groups, outs, strict=True):
-            for i, result in zip(group, out, strict=True):
-                results[i] = result
-        return results
 
     def _reset_again(self, g: int, kwargs: list[dict[str, Any]], reason: str
                      ) -> list[tuple[Any, dict[str, Any]]]:
         self._replace(g, reason)
         try:
-            return self._get(self._actors[g].reset.remote(kwargs))  # the same episodes
+            return self._call(g, "reset", kwargs)  # the same episodes
         except _Lost as lost:
-            return self._new_stream(g, lost.reason)
-
-    def _new_stream(self, g: int, reason: str) -> list[tuple[Any, dict[str, Any]]]:
-        self._replace(g, reason)
-        return self._reset_new_streams(g)
+            self._replace(g, lost.reason)
+            return self._reset_new_streams(g)
 
     def _reset_new_streams(self, g: int) -> list[tuple[Any, dict[str, Any]]]:
         """Group ``g``'s envs from new seed streams (never the lost episodes again)."""
         kwargs = [{"seed": stream_seed(self._seeds[i], self.restarts[i])} for i in self.groups[g]]
-        return self._get(self._actors[g].reset.remote(kwargs))
+        return self._call(g, "reset", kwargs)
 
     # ---------------------------------------------------------------- step
     def step(self, actions: Any) -> tuple[Any, np.ndarray, np.ndarray, np.ndarray,
                                           dict[str, Any]]:
         unbatched = list(gym.vector.utils.iterate(self.action_space, actions))
         per_actor = [[unbatched[i] for i in group] for group in self.groups]
-        refs = [a.step.remote(acts) for a, acts in zip(self._actors, per_actor, strict=True)]
-        outs = self._gather(refs, lambda g, reason: self._recover_step(g, per_actor[g], reason))
+        outs = self._broadcast("step", per_actor,
+                               lambda g, reason: self._recover_step(g, per_actor[g], reason))
         return self._gather_steps(outs)
 
     def _recover_step(self, g: int, actions: list[Any], reason: str) -> list[StepResult]:
@@ -286,10 +368,9 @@ class RayVectorEnv(WorkerVectorEnv):
         self._replace(g, reason)
         if self.recovery is not None:
             try:
-                replayed = self._get(self._actors[g].reset.remote(
-                    [self.recovery(i) for i in self.groups[g]]))
+                replayed = self._call(g, "reset", [self.recovery(i) for i in self.groups[g]])
                 if not any("replay_error" in info for _, info in replayed):
-                    return self._get(self._actors[g].step.remote(actions))
+                    return self._call(g, "step", actions)
                 log.warning("envs %s: the replay did not reproduce; their episodes are cut",
                             self.groups[g])
             except _Lost as lost:
@@ -301,9 +382,11 @@ class RayVectorEnv(WorkerVectorEnv):
     # ---------------------------------------------------------------- close
     def close_extras(self, **kwargs: Any) -> None:
         """Close every env (its FMU folders go), then end the actors: none is left."""
-        refs = [a.close.remote() for a in self._actors]
-        with contextlib.suppress(Exception):  # a lost actor cannot close; kill it anyway
-            self._ray.wait(refs, num_returns=len(refs), timeout=CLOSE_TIMEOUT_S)
-        for actor in self._actors:
-            with contextlib.suppress(Exception):
-                self._ray.kill(actor, no_restart=True)
+        for worker in self._workers:
+            with contextlib.suppress(OSError):  # a lost actor cannot close; it is killed
+                worker.conn.send(("close", None))
+        with contextlib.suppress(Exception):
+            self._ray.wait([w.serving for w in self._workers], num_returns=len(self._workers),
+                           timeout=CLOSE_TIMEOUT_S)
+        for worker in self._workers:
+            self._end(worker)

@@ -86,6 +86,12 @@ def local_ray():  # type: ignore[no-untyped-def]
     ray.shutdown()
 
 
+def _kill(vec: RayVectorEnv, g: int) -> None:
+    """``ray.kill`` actor ``g`` and wait until it is dead (``ray.kill`` is asynchronous)."""
+    ray.kill(vec.actors[g])
+    ray.wait([vec._workers[g].serving], timeout=30)
+
+
 def _alive_actors() -> int:
     return sum(a["State"] != "DEAD" for a in ray._private.state.actors().values())
 
@@ -155,7 +161,7 @@ def test_ray_kill_mid_episode_replays_it_on_a_replacement_as_if_nothing_happened
         trace = [*envs.restore(states)[:1]]
         for k, action in enumerate(actions):
             if k == 13 and isinstance(vec, RayVectorEnv):
-                ray.kill(vec._actors[1])
+                _kill(vec, 1)
             trace += envs.step(action)[:4]
         runs.append((trace, list(vec.restarts)))
         envs.close()
@@ -196,3 +202,17 @@ def test_resumed_ray_runs_leave_no_actor_and_no_fmu_folder(tmp_path: Path) -> No
         assert result.global_step == 32 * (chunk + 1)
         assert _alive_actors() == 0, chunk
         assert not list(WORKER_TMP.glob("bolttwin-fmu-*")), chunk
+
+
+def test_an_actor_lost_before_a_reset_is_replaced_and_resets_the_same_episodes() -> None:
+    vec = RayVectorEnv(_factories())
+    try:
+        _kill(vec, 0)
+        obs, infos = vec.reset(seed=[3, 4])
+        assert vec.restarts == [1, 0] and "ray.kill" in vec.losses[0]
+        again, infos_again = vec.reset(seed=[3, 4])
+        np.testing.assert_array_equal(obs, again)
+        assert list(infos["episode_seed"]) == list(infos_again["episode_seed"])
+    finally:
+        vec.close()
+    assert _alive_actors() == 0
