@@ -88,6 +88,15 @@ def measure(make: Callable[[], Backend], episodes: int, chunk: int) -> dict[str,
             "env_steps": int(run.results["steps"].sum())}
 
 
+def fmus_missing() -> bool:
+    """True, after saying so on stderr, if the built FMUs are not there."""
+    if (fmu_dir() / "BoltExudyn.fmu").is_file():
+        return False
+    print(f"error: {fmu_dir()}/BoltExudyn.fmu not found; expected the built FMUs "
+          "(make fmus)", file=sys.stderr)
+    return True
+
+
 def worker_counts() -> list[int]:
     cores = os.cpu_count() or 1
     return sorted({1, min(2, cores), cores})
@@ -100,9 +109,7 @@ def main() -> int:
     parser.add_argument("--no-ray", action="store_true", help="process pool only")
     parser.add_argument("--out", type=Path, default=OUT)
     args = parser.parse_args()
-    if not (fmu_dir() / "BoltExudyn.fmu").is_file():
-        print(f"error: {fmu_dir()}/BoltExudyn.fmu not found; expected the built FMUs "
-              "(make fmus)", file=sys.stderr)
+    if fmus_missing():
         return 2
     load_before = os.getloadavg()
     runs: dict[str, dict[str, dict[str, float]]] = {"process": {}, "ray": {}}

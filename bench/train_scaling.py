@@ -37,8 +37,9 @@ import tempfile
 from pathlib import Path
 from typing import Any
 
+from eval_scaling import fmus_missing  # bench/ is the script's folder
+
 from agent.train import train
-from twin.plant import fmu_dir
 from twin.ray_vector import connect_ray, import_ray
 from twin.scenario import default_scenario_path
 
@@ -143,9 +144,7 @@ def main() -> int:
     parser.add_argument("--leak-runs", type=int, default=0)
     parser.add_argument("--out", type=Path, default=OUT)
     args = parser.parse_args()
-    if not (fmu_dir() / "BoltExudyn.fmu").is_file():
-        print(f"error: {fmu_dir()}/BoltExudyn.fmu not found; expected the built FMUs "
-              "(make fmus)", file=sys.stderr)
+    if fmus_missing():
         return 2
     load_before = os.getloadavg()[0]
     with tempfile.TemporaryDirectory(prefix="train_scaling_") as name:

@@ -51,9 +51,7 @@ import numpy as np
 from twin.vector import (
     EnvFactory,
     WorkerVectorEnv,
-    _per_env_options,
     lost_episode,
-    parse_reset_seeds,
     step_autoreset,
     stream_seed,
 )
@@ -235,7 +233,6 @@ class RayVectorEnv(WorkerVectorEnv):
             scheduling_strategy="SPREAD")(_EnvActor)
         self._authkey = secrets.token_bytes(16)
         self._workers = self._start(range(len(self.groups)))
-        self._seeds: list[int | None] = [None] * self.num_envs
         self.restarts = [0] * self.num_envs
         self.losses: list[str] = []
         self.recovery: Callable[[int], dict[str, Any]] | None = None
@@ -327,18 +324,10 @@ class RayVectorEnv(WorkerVectorEnv):
         return results
 
     # ---------------------------------------------------------------- reset
-    def reset(self, *, seed: int | Sequence[int | None] | None = None,
-              options: dict[str, Any] | Sequence[dict[str, Any] | None] | None = None
-              ) -> tuple[Any, dict[str, Any]]:
-        """Reset every env. ``seed``: one int (env ``i`` gets ``seed + i``) or one per env;
-        ``options``: one dict for all envs, or one dict (or None) per env."""
-        seeds = self._seeds = parse_reset_seeds(seed, self.num_envs)
-        per_env = _per_env_options(options, self.num_envs)
-        kwargs = [{"seed": s, "options": o} for s, o in zip(seeds, per_env, strict=True)]
+    def _reset_envs(self, kwargs: list[dict[str, Any]]) -> list[tuple[Any, dict[str, Any]]]:
         per_actor = [[kwargs[i] for i in group] for group in self.groups]
-        outs = self._broadcast("reset", per_actor,
+        return self._broadcast("reset", per_actor,
                                lambda g, reason: self._reset_again(g, per_actor[g], reason))
-        return self._gather_resets(outs)
 
     def _reset_again(self, g: int, kwargs: list[dict[str, Any]], reason: str
                      ) -> list[tuple[Any, dict[str, Any]]]:

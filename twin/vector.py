@@ -103,8 +103,23 @@ class WorkerVectorEnv(VectorEnv):  # type: ignore[misc]
                                                                    action_space)
         self.observation_space = batch_space(observation_space, self.num_envs)
         self.action_space = batch_space(action_space, self.num_envs)
+        self._seeds: list[int | None] = [None] * self.num_envs  # of the last reset
         self.metadata = {"autoreset_mode": AutoresetMode.SAME_STEP}
         self.closed = False
+
+    def reset(self, *, seed: int | Sequence[int | None] | None = None,
+              options: dict[str, Any] | Sequence[dict[str, Any] | None] | None = None
+              ) -> tuple[Any, dict[str, Any]]:
+        """Reset every env. ``seed``: one int (env ``i`` gets ``seed + i``) or one per env;
+        ``options``: one dict for all envs, or one dict (or None) per env."""
+        seeds = self._seeds = parse_reset_seeds(seed, self.num_envs)
+        per_env = _per_env_options(options, self.num_envs)
+        kwargs = [{"seed": s, "options": o} for s, o in zip(seeds, per_env, strict=True)]
+        return self._gather_resets(self._reset_envs(kwargs))
+
+    def _reset_envs(self, kwargs: list[dict[str, Any]]) -> list[tuple[Any, dict[str, Any]]]:
+        """Each env's ``reset(**kwargs[i])`` result, in env order (by the subclass)."""
+        raise NotImplementedError
 
     def _gather_resets(self, results: Sequence[tuple[Any, dict[str, Any]]]
                        ) -> tuple[Any, dict[str, Any]]:
@@ -137,7 +152,6 @@ class ProcessVectorEnv(WorkerVectorEnv):
         self._ctx = mp.get_context(context)
         self._procs: list[Any] = [None] * self.num_envs
         self._pipes: list[Connection | None] = [None] * self.num_envs
-        self._seeds: list[int | None] = [None] * self.num_envs
         self.restarts = [0] * self.num_envs
         for i in range(self.num_envs):
             self._start(i)
@@ -164,22 +178,16 @@ class ProcessVectorEnv(WorkerVectorEnv):
         self._pipes[i].send(("reset", {"seed": seed}))  # type: ignore[union-attr]
         return self._pipes[i].recv()  # type: ignore[union-attr]
 
-    def reset(self, *, seed: int | Sequence[int | None] | None = None,
-              options: dict[str, Any] | Sequence[dict[str, Any] | None] | None = None
-              ) -> tuple[Any, dict[str, Any]]:
-        """Reset every env. ``seed``: one int (env ``i`` gets ``seed + i``) or one per env;
-        ``options``: one dict for all envs, or one dict (or None) per env."""
-        seeds = self._seeds = parse_reset_seeds(seed, self.num_envs)
-        per_env = _per_env_options(options, self.num_envs)
-        for i, pipe in enumerate(self._pipes):
-            pipe.send(("reset", {"seed": seeds[i], "options": per_env[i]}))  # type: ignore[union-attr]
+    def _reset_envs(self, kwargs: list[dict[str, Any]]) -> list[tuple[Any, dict[str, Any]]]:
+        for pipe, kw in zip(self._pipes, kwargs, strict=True):
+            pipe.send(("reset", kw))  # type: ignore[union-attr]
         results = []
         for i, pipe in enumerate(self._pipes):
             try:
                 results.append(pipe.recv())  # type: ignore[union-attr]
             except (EOFError, ConnectionResetError):
                 results.append(self._replace(i))
-        return self._gather_resets(results)
+        return results
 
     def step(self, actions: Any) -> tuple[Any, np.ndarray, np.ndarray, np.ndarray,
                                           dict[str, Any]]:

@@ -87,9 +87,10 @@ def local_ray():  # type: ignore[no-untyped-def]
 
 
 def _kill(vec: RayVectorEnv, g: int) -> None:
-    """``ray.kill`` actor ``g`` and wait until it is dead (``ray.kill`` is asynchronous)."""
+    """``ray.kill`` actor ``g`` and wait until its process is gone (its connection reads
+    EOF): ``ray.kill`` returns at once, and the process may answer a little longer."""
     ray.kill(vec.actors[g])
-    ray.wait([vec._workers[g].serving], timeout=30)
+    assert vec._workers[g].conn.poll(30)
 
 
 def _alive_actors() -> int:
