@@ -49,7 +49,7 @@ def add_train_parser(subparsers: Any) -> argparse.ArgumentParser:
     p.add_argument("--algo", required=True, help=f"algorithm: {ALGO_NAMES}")
     p.add_argument("--steps", type=int, default=200_000, help="environment steps in total")
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--envs", type=int, default=8, help="parallel envs (one process each)")
+    p.add_argument("--envs", type=int, default=8, help="parallel envs (a process or actor each)")
     p.add_argument("--run-dir", type=Path, default=None,
                    help="output folder (default runs/<scenario>-<algo>-s<seed>)")
     p.add_argument("--resume", action="store_true", help="continue from run-dir's checkpoint")

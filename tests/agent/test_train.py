@@ -281,6 +281,10 @@ def test_summary_shows_the_learning_curve() -> None:
 def test_cli_ray_with_an_unreachable_address_is_one_error_and_leaves_no_folder(
         tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     pytest.importorskip("ray", reason="Ray is the optional extra bolttwin[ray]")
+    parse = cli.build_parser().parse_args
+    base = ["train", "--scenario", "s.yaml", "--algo", "ppo"]
+    assert (parse(base).ray, parse([*base, "--ray"]).ray) == (None, "")  # processes, local Ray
+    assert parse([*base, "--ray", "head:6379", "--envs-per-worker", "4"]).envs_per_worker == 4
     run_dir = tmp_path / "new" / "run"
     assert cli.main(["train", "--scenario", str(SCENARIO), "--algo", "ppo", "--steps", "64",
                      "--envs", "2", "--ray", "127.0.0.1:1", "--run-dir", str(run_dir),
