@@ -12,7 +12,9 @@ installed) and ``run_dir/checkpoint.pt``. ``run_dir/config.json`` records the ru
 Seeds. Episode ``k`` of env ``i`` resets with ``episode_seed(seed, i, k)``, a hash in
 ``[2**62, 2**63)``; evaluation episode ``j`` uses seed ``EVAL_SEED_BASE + j`` (10 000 + j),
 so training never sees an evaluation start. A worker that crashed and was replaced
-continues from a new stream (``ProcessVectorEnv`` offsets its seed), never repeating one.
+continues from a new stream (``ProcessVectorEnv`` offsets its seed), never repeating one;
+a lost Ray actor's episodes are replayed instead (``ReplayRecorder.replay_kwargs``), so the
+run goes on as if nothing had happened (``twin.ray_vector``).
 
 Resume = deterministic replay. Plant states (FMU internals) cannot be pickled, so the
 checkpoint stores per env the seed of its current episode and the actions taken since that

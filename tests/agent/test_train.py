@@ -293,3 +293,14 @@ def test_cli_ray_with_an_unreachable_address_is_one_error_and_leaves_no_folder(
     assert err.startswith("error: --ray 127.0.0.1:1: cannot reach the Ray cluster"), err
     assert "Traceback" not in err and len(err.strip().splitlines()) == 1
     assert not (tmp_path / "new").exists()
+
+
+def test_cli_ray_without_ray_installed_is_one_error(monkeypatch: pytest.MonkeyPatch,
+                                                    tmp_path: Path,
+                                                    capsys: pytest.CaptureFixture[str]) -> None:
+    monkeypatch.setitem(sys.modules, "ray", None)  # import ray -> ImportError
+    assert cli.main(["train", "--scenario", str(SCENARIO), "--algo", "ppo", "--steps", "64",
+                     "--ray", "--run-dir", str(tmp_path / "run"), "--no-progress"]) == 2
+    err = capsys.readouterr().err
+    assert "Ray is not installed" in err and "bolttwin[ray]" in err, err
+    assert not (tmp_path / "run").exists()

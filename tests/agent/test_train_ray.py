@@ -7,7 +7,6 @@ import functools
 import logging
 import os
 import signal
-import tempfile
 from pathlib import Path
 from typing import Any
 
@@ -28,7 +27,6 @@ TINY = functools.partial(TinyPostureEnv, "tree", noise=0.05)
 RUN: dict[str, Any] = dict(seed=1, num_envs=2, num_steps=64, eval_every=256, eval_episodes=2,
                            env_factory=TINY, prior_sizes=(400, 100, 5), progress=False)
 STEPS = 384
-WORKER_TMP = Path(tempfile.mkdtemp(prefix="bolttwin-ray-tmp-"))
 
 
 class KillOnce(TinyPostureEnv):
@@ -74,14 +72,19 @@ class CrashAt(TinyPostureEnv):
         return np.full(4, self.t, np.float32), 1.0, self.t >= self.horizon, False, {}
 
 
+@pytest.fixture(scope="module")
+def worker_tmp(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """The Ray workers' temp dir: FMU folders they leave behind can be counted there."""
+    return tmp_path_factory.mktemp("ray-workers")
+
+
 @pytest.fixture(scope="module", autouse=True)
-def local_ray():  # type: ignore[no-untyped-def]
-    # the workers unpickle the test envs by value (tests/ is not on their path), and write
-    # their FMU folders to a temp dir of their own, so a leftover one can be counted
+def local_ray(worker_tmp: Path):  # type: ignore[no-untyped-def]
+    # the workers unpickle the test envs by value (tests/ is not on their path)
     ray.cloudpickle.register_pickle_by_value(tiny_env)
     ray.cloudpickle.register_pickle_by_value(__import__(__name__))
     ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False,
-             runtime_env={"env_vars": {"TMPDIR": str(WORKER_TMP)}})
+             runtime_env={"env_vars": {"TMPDIR": str(worker_tmp)}})
     yield ray
     ray.shutdown()
 
@@ -191,7 +194,8 @@ def test_an_episode_that_kills_its_worker_is_cut_and_the_env_goes_on() -> None:
         vec.close()
 
 
-def test_resumed_ray_runs_leave_no_actor_and_no_fmu_folder(tmp_path: Path) -> None:
+def test_resumed_ray_runs_leave_no_actor_and_no_fmu_folder(tmp_path: Path,
+                                                           worker_tmp: Path) -> None:
     # the FMU co-simulation in the workers, three chunks: a fresh run on worker processes,
     # resumed twice on Ray (a checkpoint does not depend on the backend)
     kw: dict[str, Any] = dict(seed=2, num_envs=2, num_steps=16, eval_every=10_000,
@@ -202,7 +206,7 @@ def test_resumed_ray_runs_leave_no_actor_and_no_fmu_folder(tmp_path: Path) -> No
                        stop_after=32 * (chunk + 1), ray_address="" if chunk else None, **kw)
         assert result.global_step == 32 * (chunk + 1)
         assert _alive_actors() == 0, chunk
-        assert not list(WORKER_TMP.glob("bolttwin-fmu-*")), chunk
+        assert not list(worker_tmp.glob("bolttwin-fmu-*")), chunk
 
 
 def test_an_actor_lost_before_a_reset_is_replaced_and_resets_the_same_episodes() -> None:
