@@ -55,7 +55,7 @@ STATUS_NAMES = ("OK", "Warning", "Discard", "Error", "Fatal", "Pending")
 _LOG_LEVELS = {0: logging.DEBUG, 1: logging.WARNING, 2: logging.WARNING}
 
 #: Types that hold a double, by FMI version naming.
-_REAL_TYPES = frozenset({"Real", "Float64"})
+REAL_TYPES = frozenset({"Real", "Float64"})
 _INTEGER_TYPES = frozenset({"Integer", "Int32"})
 
 # Life-cycle phases of one CoSimFMU (what the master may call next).
@@ -528,7 +528,7 @@ class CoSimFMU:
         by_kind: dict[str, tuple[list[int], list]] = {}
         for name, value in values.items():
             var = self.require_variable(name, causality=("parameter", "input"))
-            if var.type in _REAL_TYPES:
+            if var.type in REAL_TYPES:
                 kind, value = "real", float(value)
             elif var.type in _INTEGER_TYPES:
                 kind, value = "int", int(value)
@@ -795,7 +795,7 @@ class CoSimFMU:
 
 
 def _same_type(actual: str, wanted: str) -> bool:
-    return actual == wanted or {actual, wanted} <= _REAL_TYPES
+    return actual == wanted or {actual, wanted} <= REAL_TYPES
 
 
 def _c_function(dll: ctypes.CDLL, name: str, *argtypes: Any) -> Any:

@@ -32,11 +32,15 @@ from typing import Literal
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
-from twin.fmu import CoSimFMU, FMUError, FMUFileError
+from twin.fmu import REAL_TYPES, CoSimFMU, FMUError, FMUFileError
+from twin.geometry import POSE_FIELDS
 from twin.yamlio import load_yaml, show_value
 
 RoleName = Literal["servo", "bolt"]
 
+#: The bolt FMU's initial-pose parameters: the pose fields with a 0 before the unit.
+EPISODE_POSE_PARAMETERS: tuple[str, ...] = tuple(
+    "{}0_{}".format(*name.rsplit("_", 1)) for name in POSE_FIELDS)
 #: Role interfaces: variables the twin writes (inputs) and reads (outputs), with units.
 ROLE_INPUTS: dict[str, tuple[str, ...]] = {
     "servo": ("x_set_mm", "y_set_mm"),
@@ -44,13 +48,12 @@ ROLE_INPUTS: dict[str, tuple[str, ...]] = {
 }
 ROLE_OUTPUTS: dict[str, tuple[str, ...]] = {
     "servo": ("x_mm", "y_mm"),
-    "bolt": ("theta_xz_deg", "theta_yz_deg", "s_x_mm", "s_y_mm", "wall_force_n",
-             "bearing_force_n", "wall_penetration_mm"),
+    "bolt": (*POSE_FIELDS, "wall_force_n", "bearing_force_n", "wall_penetration_mm"),
 }
 #: Per-episode parameters the twin sets on a role (initial pose of the bolt).
 ROLE_EPISODE_PARAMETERS: dict[str, tuple[str, ...]] = {
     "servo": (),
-    "bolt": ("theta_xz0_deg", "theta_yz0_deg", "s_x0_mm", "s_y0_mm"),
+    "bolt": EPISODE_POSE_PARAMETERS,
 }
 #: Role outputs a vendor FMU may leave out (the twin then reads 0).
 OPTIONAL_OUTPUTS = frozenset({"wall_force_n", "bearing_force_n", "wall_penetration_mm"})
@@ -280,7 +283,7 @@ def _require(fmu: CoSimFMU, src: str, field_path: str, variable: str, causality:
     if not ok:
         raise MappingError(f"{src}: {field_path} -> {variable!r} is an {var.causality} of "
                            f"{fmu.path.name}; expected an {causality}")
-    if var.type not in {"Real", "Float64", "Float32"}:
+    if var.type not in REAL_TYPES:  # the co-simulation's rule (CoSimFMU.refs), not a copy
         raise MappingError(f"{src}: {field_path} -> {variable!r} has type {var.type}; "
                            "expected a Real / Float64 variable")
 

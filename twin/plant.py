@@ -17,7 +17,16 @@ from typing import Protocol
 from twin.bolt_model import FMU_PHYSICS_PARAMS, BoltModel, BoltModelParams, BoltPose
 from twin.cosim import Connection, CoSimulation
 from twin.fmu import FMUError
-from twin.mapping import Binding, MappingError, check_binding, open_fmu, resolve_binding
+from twin.mapping import (
+    EPISODE_POSE_PARAMETERS,
+    ROLE_INPUTS,
+    ROLE_OUTPUTS,
+    Binding,
+    MappingError,
+    check_binding,
+    open_fmu,
+    resolve_binding,
+)
 from twin.scenario import Scenario, ScenarioError
 from twin.servo import ServoXY
 
@@ -168,11 +177,9 @@ class FmuPlant:
             raise
         self._servo_params = self._servo_parameters()
         self._bolt_params = self._bolt_parameters()
-        self._set = [self.servo.inputs[name] for name in ("x_set_mm", "y_set_mm")]
-        self._bolt_out = [(name, self.bolt.outputs.get(name)) for name in
-                          ("theta_xz_deg", "theta_yz_deg", "s_x_mm", "s_y_mm",
-                           "wall_force_n", "bearing_force_n", "wall_penetration_mm")]
-        self._servo_out = [self.servo.outputs[name] for name in ("x_mm", "y_mm")]
+        self._set = [self.servo.inputs[name] for name in ROLE_INPUTS["servo"]]
+        self._bolt_out = [(name, self.bolt.outputs.get(name)) for name in ROLE_OUTPUTS["bolt"]]
+        self._servo_out = [self.servo.outputs[name] for name in ROLE_OUTPUTS["servo"]]
 
     def _servo_parameters(self) -> dict[str, float]:
         if not self.servo.source.startswith("<default"):  # a vendor FMU: its mapping decides
@@ -191,8 +198,7 @@ class FmuPlant:
         return values
 
     def reset(self, pose: BoltPose) -> PlantOutputs:
-        episode = dict(zip(("theta_xz0_deg", "theta_yz0_deg", "s_x0_mm", "s_y0_mm"), pose,
-                           strict=True))
+        episode = dict(zip(EPISODE_POSE_PARAMETERS, pose, strict=True))
         bolt = dict(self._bolt_params, **self.bolt.fmu_parameters(episode))
         self.sim.initialize({"servo": self._servo_params, "bolt": bolt})
         return self._outputs()

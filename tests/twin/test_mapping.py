@@ -106,3 +106,21 @@ def test_inspect_fmu_cli(fmu_dir: Path, capsys: pytest.CaptureFixture[str],
     bad = write(tmp_path, GOOD.replace("variable: x_mm,", "variable: nope,"))
     assert cli(["inspect-fmu", str(fmu), "--mapping", str(bad)]) == 2
     assert "no such variable" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize(("vtype", "ok"), [("Float64", True), ("Real", True),
+                                           ("Float32", False), ("Integer", False)])
+def test_mapping_accepts_the_types_the_cosimulation_reads(vtype: str, ok: bool) -> None:
+    """The mapping check and ``CoSimFMU.refs`` share one rule: a Float32 variable that the
+    co-simulation cannot read is rejected when the mapping is checked, not mid-episode."""
+    from types import SimpleNamespace
+
+    from twin.mapping import _require
+
+    fmu = SimpleNamespace(path=Path("V.fmu"),
+                          variables={"x": SimpleNamespace(causality="output", type=vtype)})
+    if ok:
+        _require(fmu, "m.yaml", "outputs.x_mm", "x", "output")  # type: ignore[arg-type]
+    else:
+        with pytest.raises(MappingError, match=rf"outputs\.x_mm -> 'x' has type {vtype}"):
+            _require(fmu, "m.yaml", "outputs.x_mm", "x", "output")  # type: ignore[arg-type]
