@@ -1,20 +1,20 @@
-"""The ``bolttwin`` command line, and ``bolttwin train``: train an algorithm of
-``agent.mappo`` on a scenario.
+"""The full ``bolttwin`` command line (the twin's commands from ``twin.cli`` plus train,
+evaluate and report), and ``bolttwin train``: train an algorithm of ``agent.mappo``.
 
     bolttwin train --scenario FILE [FILE ...] --algo NAME [--steps N] [--seed S]
                    [--envs N] [--run-dir DIR] [--resume] [--plant fmu|inprocess]
-                   [--history K] [--no-estimate] [--eval-every N] [--eval-episodes N]
-                   [--no-progress]
+                   [--history K] [--no-estimate] [--acceptance true_state|measured]
+                   [--eval-every N] [--eval-episodes N] [--no-progress]
+                   [--allow-outside-tables]
 
 Several scenario files (or a quoted glob such as ``'scenarios/*.yaml'``) train one policy
 for all of them: each episode draws one.
-                   [--allow-outside-tables]
 
-Hooked into ``twin/cli.py`` by ``add_train_parser(sub)``; also runs on its own as
-``python -m agent.cli train ...``. Bad input raises ``ValueError`` (a scenario problem a
-``ScenarioError``), which ``twin.cli.main`` prints as one line with exit status 2.
-Importing this module does not import torch (``train`` is imported when the command
-runs), so the hook costs the other sub-commands nothing.
+``build_parser`` extends ``twin.cli``'s parser (``twin`` never imports ``agent``) and
+``main`` is ``twin.cli.main`` with that parser: bad input raises ``ValueError`` (a scenario
+problem a ``ScenarioError``), printed as one line with exit status 2. Importing this module
+does not import torch (``train`` is imported when the command runs), so the other
+sub-commands pay nothing for it.
 """
 
 from __future__ import annotations
@@ -26,8 +26,6 @@ import sys
 from collections.abc import Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
-
-from twin.fmu import FMUError
 
 if TYPE_CHECKING:
     from agent.train import TrainResult
@@ -137,33 +135,28 @@ def summary_lines(result: TrainResult) -> list[str]:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    """The full ``bolttwin`` command: the twin's commands plus train / evaluate / report.
+    """The full ``bolttwin`` command: the twin's commands plus train / evaluate / report
+    (added here, not in ``twin.cli``, because ``twin`` never imports ``agent``)."""
+    from twin.cli import build_parser as twin_parser
 
-    It lives here, not in ``twin.cli``, because ``twin`` never imports ``agent``.
-    """
+    return twin_parser(extend=_add_agent_commands)
+
+
+def _add_agent_commands(sub: Any) -> None:
     from agent.evaluate import add_evaluate_parser
     from agent.report import add_report_parser
     from twin.cli import add_table_flag
-    from twin.cli import build_parser as twin_parser
 
-    parser = twin_parser()
-    sub = next(a for a in parser._actions if isinstance(a, argparse._SubParsersAction))
     add_table_flag(add_train_parser(sub))
     add_table_flag(add_evaluate_parser(sub))
     add_report_parser(sub)
-    return parser
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    from twin.cli import apply_table_flag
+    """``bolttwin``: the twin's one ``main`` with the full parser."""
+    from twin.cli import main as run
 
-    args = build_parser().parse_args(argv)
-    apply_table_flag(args)
-    try:
-        return int(args.func(args))
-    except (ValueError, FMUError, OSError) as err:  # ScenarioError too; OSError: last resort
-        print(f"error: {err}", file=sys.stderr)
-        return 2
+    return run(argv, build_parser())
 
 
 if __name__ == "__main__":

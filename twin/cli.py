@@ -17,8 +17,9 @@ from __future__ import annotations
 import argparse
 import os
 import sys
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -159,7 +160,9 @@ def apply_table_flag(args: argparse.Namespace) -> None:
         os.environ[ALLOW_OUTSIDE_TABLES_ENV] = "1"
 
 
-def build_parser() -> argparse.ArgumentParser:
+def build_parser(extend: Callable[[Any], None] | None = None) -> argparse.ArgumentParser:
+    """The ``bolttwin`` parser with the twin's commands; ``extend(subparsers)`` adds more
+    (``agent.cli`` adds train / evaluate / report: ``twin`` never imports ``agent``)."""
     parser = argparse.ArgumentParser(
         prog="bolttwin", description="BoltTwin: co-simulation digital twin of a bolt-tightening "
         "station, and the MAPPO agent that corrects bolt posture")
@@ -184,11 +187,16 @@ def build_parser() -> argparse.ArgumentParser:
     inspect.add_argument("fmu", type=Path)
     inspect.add_argument("--mapping", type=Path, default=None)
     inspect.set_defaults(func=cmd_inspect_fmu)
+    if extend is not None:
+        extend(sub)
     return parser
 
 
-def main(argv: Sequence[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
+def main(argv: Sequence[str] | None = None,
+         parser: argparse.ArgumentParser | None = None) -> int:
+    """Run a command of ``parser`` (default: the twin's); a bad input is one line on stderr
+    and exit code 2, never a traceback."""
+    args = (parser or build_parser()).parse_args(argv)
     apply_table_flag(args)
     try:
         return int(args.func(args))
