@@ -181,10 +181,18 @@ class AlgoConfig:
 
 
 def _algo(name: str, action_type: AlgoActionType, prior: PriorMode, reward: str,
-          source: PriorSource = "network", residual: bool = False) -> AlgoConfig:
+          source: PriorSource = "network", residual: bool = False,
+          move_cost: float | None = None) -> AlgoConfig:
     return AlgoConfig(name=name, action_type=action_type, prior=prior, reward=reward,
-                      prior_source=source, residual=residual,
+                      prior_source=source, residual=residual, move_cost=move_cost,
                       ppo=TWIN_RESIDUAL_PPO if residual else TWIN_PPO)
+
+
+#: MAPPO's cost per move. Without it the residual policy, level with the model at first,
+#: drifted after ~30k steps on the default joint into lingering near the goal (held-out
+#: 100 % / 4.1 moves -> 87 % / 8.5 moves at 40k, seed 0); 0.02 and 0.05 kept 95-96 % /
+#: 5.6 moves there (docs/RESULTS.md, "MAPPO's levers").
+MAPPO_MOVE_COST = 0.05
 
 
 #: The algorithms of the experiments. ``ppo``, ``ppo_tree``, ``ppo_adaptive`` and
@@ -196,7 +204,8 @@ ALGORITHMS: dict[str, AlgoConfig] = {a.name: a for a in (
     _algo("ppo_tree", "tree", "mixture", "linear"),
     _algo("ppo_adaptive", "flat", "none", "adaptive"),
     _algo("mappo_paper", "tree", "mixture", "adaptive"),
-    _algo("mappo", "tree", "product", "adaptive", "model", residual=True),
+    _algo("mappo", "tree", "product", "adaptive", "model", residual=True,
+          move_cost=MAPPO_MOVE_COST),
     # ablations: the tree without a prior, the prior network as a product of experts, the
     # model prior on the path only (no warm start), the warm start without the path prior
     _algo("mappo_noprior", "tree", "none", "adaptive"),
