@@ -2,6 +2,7 @@
 
     .venv/bin/python bench/paper/twin_experiments.py tree    [--steps 50000] [--seeds 0 1 2]
     .venv/bin/python bench/paper/twin_experiments.py rewards [--steps 50000] [--seeds 0 1 2]
+                                                             [--scenarios default m8_fine ...]
 
 * ``tree``: the probabilistic tree on/off, all else equal: the paper's MAPPO
   (``mappo_paper``: tree actions + the prior network + adaptive reward) with the
@@ -10,7 +11,7 @@
   contact-aware model, adaptive reward), on the default scenario; the model-driven
   ``mappo`` for reference. Curves: held-out posture loss and episode length vs env steps.
 * ``rewards``: the paper's MAPPO with the adaptive, hierarchical, sparse and linear reward,
-  in three scenarios (default, m8_fine, m20_friction_noisy). Curves: held-out posture loss
+  in ``--scenarios`` (default: default, m8_fine, m20_friction_noisy). Curves: held-out posture loss
   and the accumulated (training) reward per episode.
 
 The held-out loss is the clearance-normalised posture loss of the mean final errors,
@@ -39,7 +40,8 @@ REWARD_SCENARIOS = ("default", "m8_fine", "m20_friction_noisy")
 REWARDS = ("adaptive", "hierarchical", "sparse", "linear")
 
 
-def variants(experiment: str) -> list[tuple[str, str, str]]:
+def variants(experiment: str, scenarios: tuple[str, ...] = REWARD_SCENARIOS
+             ) -> list[tuple[str, str, str]]:
     """(label, algorithm, scenario stem) triples of an experiment; ``default-lever`` is the
     default scenario with lever-only rotations (written to the runs folder)."""
     if experiment == "tree":
@@ -48,7 +50,7 @@ def variants(experiment: str) -> list[tuple[str, str, str]]:
                 ("no tree (ppo_adaptive)", "ppo_adaptive", "default"),
                 ("model-driven (mappo)", "mappo", "default")]
     return [(f"{reward} / {scn}", f"mappo_paper_{reward}", scn)
-            for scn in REWARD_SCENARIOS for reward in REWARDS]
+            for scn in scenarios for reward in REWARDS]
 
 
 def register_reward_variants() -> None:
@@ -156,6 +158,12 @@ def plot(runs: list[dict[str, Any]], experiment: str, path: Path) -> None:
     fig.savefig(path, dpi=120)
 
 
+def _command(args: argparse.Namespace) -> str:
+    extra = f" --scenarios {' '.join(args.scenarios)}" if args.experiment == "rewards" else ""
+    return (f"python bench/paper/twin_experiments.py {args.experiment} --steps {args.steps} "
+            f"--eval-episodes {args.eval_episodes}{extra}")
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("experiment", choices=["tree", "rewards"])
@@ -165,6 +173,8 @@ def main() -> None:
     parser.add_argument("--eval-every", type=int, default=5_000)
     parser.add_argument("--eval-episodes", type=int, default=20)
     parser.add_argument("--plant", choices=["fmu", "inprocess"], default="fmu")
+    parser.add_argument("--scenarios", nargs="+", default=list(REWARD_SCENARIOS),
+                        help="rewards: the scenario stems to run")
     args = parser.parse_args()
     torch.set_num_threads(1)
     register_reward_variants()
@@ -173,15 +183,16 @@ def main() -> None:
     if saved.get("steps") not in (None, args.steps):
         raise SystemExit(f"{out} holds runs with another budget; move it away first")
     runs: list[dict[str, Any]] = saved.get("runs", [])
-    for label, algo, scenario in variants(args.experiment):
+    for label, algo, scenario in variants(args.experiment, tuple(args.scenarios)):
         for seed in args.seeds:
             if any(r["label"] == label and r["seed"] == seed for r in runs):
                 continue
             print(f"running {label} seed {seed} ...", flush=True)
             runs.append(run(label, algo, scenario, seed, args))
-            result = {"experiment": args.experiment, "steps": args.steps, "runs": runs,
+            result = {"experiment": args.experiment, "steps": args.steps,
+                      "eval_episodes": args.eval_episodes, "runs": runs,
                       "summary": summarise(runs),
-                      "command": f"python bench/paper/twin_experiments.py {args.experiment}"}
+                      "command": _command(args)}
             out.parent.mkdir(parents=True, exist_ok=True)
             tmp = out.with_suffix(".tmp")
             tmp.write_text(json.dumps(result, indent=2) + "\n")
