@@ -65,6 +65,7 @@ from agent.policies import (
     load_policy,
     policy_fingerprint,
 )
+from agent.runfiles import atomic_write
 from twin.geometry import POSE_FIELDS
 from twin.scenario import Scenario, ScenarioError, load_scenario
 
@@ -481,7 +482,7 @@ def check_out_dir(out: Path, manifest: dict[str, Any]) -> None:
                                    for section in ("policies", "scenarios")}}
     try:
         (out / PARTS).mkdir(parents=True, exist_ok=True)
-        _write_atomic(path, lambda tmp: tmp.write_text(json.dumps(manifest, indent=2) + "\n",
+        atomic_write(path, lambda tmp: tmp.write_text(json.dumps(manifest, indent=2) + "\n",
                                                        encoding="utf-8"))
     except OSError as err:  # a parent that is a file, evaluation.json a folder, no rights
         raise EvaluateError(f"--out {out}: cannot write {err.filename or path} "
@@ -506,12 +507,6 @@ def _discard_unused_out(out: Path, existed: bool, had_manifest: bool) -> None:
         pass
 
 
-def _write_atomic(path: Path, write: Callable[[Path], Any]) -> None:
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    write(tmp)
-    os.replace(tmp, path)
-
-
 def part_paths(out: Path, task: EvalTask) -> tuple[Path, Path]:
     """The task's (episodes, trajectories) part files; the first is written last."""
     folder = out / PARTS
@@ -524,8 +519,8 @@ def is_done(out: Path, task: EvalTask) -> bool:
 
 def write_part(out: Path, result: TaskResult) -> None:
     episodes, trajectories = part_paths(out, result.task)
-    _write_atomic(trajectories, lambda tmp: result.trajectories.to_parquet(tmp, index=False))
-    _write_atomic(episodes, lambda tmp: result.episodes.to_parquet(tmp, index=False))
+    atomic_write(trajectories, lambda tmp: result.trajectories.to_parquet(tmp, index=False))
+    atomic_write(episodes, lambda tmp: result.episodes.to_parquet(tmp, index=False))
 
 
 def merge_parts(out: Path, tasks: Sequence[EvalTask]) -> pd.DataFrame:
@@ -534,9 +529,9 @@ def merge_parts(out: Path, tasks: Sequence[EvalTask]) -> pd.DataFrame:
     results = pd.concat([pd.read_parquet(p) for p, _ in paths], ignore_index=True)
     results["table_row"] = results["table_row"].astype("Int64")
     trajectories = pd.concat([pd.read_parquet(p) for _, p in paths], ignore_index=True)
-    _write_atomic(out / "results.parquet", lambda tmp: results.to_parquet(tmp, index=False))
-    _write_atomic(out / "results.csv", lambda tmp: results.to_csv(tmp, index=False))
-    _write_atomic(out / "trajectories.parquet",
+    atomic_write(out / "results.parquet", lambda tmp: results.to_parquet(tmp, index=False))
+    atomic_write(out / "results.csv", lambda tmp: results.to_csv(tmp, index=False))
+    atomic_write(out / "trajectories.parquet",
                   lambda tmp: trajectories.to_parquet(tmp, index=False))
     return results
 

@@ -7,13 +7,13 @@
   [-1, 1]) from an RNG seeded per episode, so an episode is the same on any worker;
 * ``rule``: the paper's prior-knowledge rule per root (``twin.controllers.rule_action``);
 * ``geometric``: the contact-aware controller (``twin.controllers.geometric_action``);
-* anything else: a training run folder (``model.pt`` + ``config.json``) loaded through
-  ``agent.train.load_trained_policy(run_dir)``, imported only when needed.
+* anything else: a training run folder (``model.pt`` + ``config.json``), the
+  deterministic agent of ``agent.trained.load_trained`` (torch is imported only then).
 
 The evaluator builds each policy's environment with its ``action_type`` and observation
 ``layout``, calls ``reset(seed=..., scenario=...)`` before every episode, then ``act(obs)``
-each step. A missing or corrupt
-run folder is a ``PolicyError`` that names the folder, the file and what was expected.
+each step. A missing or corrupt run folder is a ``PolicyError`` that names the folder, the
+file and what was expected.
 """
 
 from __future__ import annotations
@@ -97,22 +97,21 @@ class ControllerPolicy:
 
 
 class TrainedPolicy:
-    """A policy from ``agent.train.load_trained_policy``; seeds torch per episode."""
+    """The deterministic agent of a training run (``load_trained_policy``); seeds torch per
+    episode, so a sampling prior stays reproducible."""
 
-    def __init__(self, run_dir: Path, inner: Any) -> None:
-        self.run_dir = run_dir
-        self.name = run_dir.name
-        self.action_type = str(inner.action_type)
-        self.layout: ObservationLayout = inner.layout
-        self._inner = inner
+    def __init__(self, run_dir: Path, ppo: Any, action_type: str,
+                 layout: ObservationLayout) -> None:
+        self.run_dir, self.name = run_dir, run_dir.name
+        self.ppo, self.action_type, self.layout = ppo, action_type, layout
 
     def reset(self, *, seed: int, scenario: Scenario) -> None:
-        import torch  # a trained policy is a torch model; a sampling one stays reproducible
+        import torch
 
         torch.manual_seed(seed)
 
     def act(self, obs: np.ndarray) -> Any:
-        return self._inner.act(obs)
+        return self.ppo.act(obs, deterministic=True)
 
 
 def _check_run_folder(run_dir: Path, spec: str) -> None:
@@ -133,25 +132,20 @@ def _check_run_folder(run_dir: Path, spec: str) -> None:
 
 
 def load_trained_policy(run_dir: Path) -> TrainedPolicy:
-    """The trained policy of a run folder via ``agent.train.load_trained_policy``."""
+    """The trained policy of a run folder (``agent.trained.load_trained``); ``PolicyError``
+    naming the folder for a file that does not load."""
+    from agent.trained import load_trained  # lazy: torch
+
     try:
-        from agent.train import load_trained_policy as load  # lazy: torch, the trainer
-    except ImportError as err:
-        raise PolicyError(f"{run_dir}: cannot load trained policies: "
-                          f"agent.train.load_trained_policy is not available ({err})") from None
-    try:
-        inner = load(run_dir)
+        ppo, algo = load_trained(run_dir)
     except Exception as err:  # torch/pickle/our own loader raise many kinds for a bad file
         raise PolicyError(f"{run_dir}: cannot load the trained policy "
                           f"({type(err).__name__}: {err}); expected model.pt and config.json "
                           "as written by agent.train") from None
-    action_type = getattr(inner, "action_type", None)
-    if (action_type not in ACTION_TYPES or not callable(getattr(inner, "act", None))
-            or not isinstance(getattr(inner, "layout", None), ObservationLayout)):
-        raise PolicyError(f"{run_dir}: the loaded policy has action_type = {action_type!r} "
-                          f"and act = {getattr(inner, 'act', None)!r}; expected one of "
-                          f"{ACTION_TYPES} and an act(obs) method")
-    return TrainedPolicy(run_dir, inner)
+    if algo.action_type not in ACTION_TYPES:
+        raise PolicyError(f"{run_dir}: the trained policy has action_type = "
+                          f"{algo.action_type!r}; expected one of {ACTION_TYPES}")
+    return TrainedPolicy(run_dir, ppo, algo.action_type, algo.layout)
 
 
 def load_policy(spec: str) -> Policy:

@@ -451,6 +451,22 @@ class PPO:
                 "num_updates": self.num_updates, "prior_alpha": self.prior_alpha,
                 "config": asdict(self.config)}
 
+    def rollout_state(self) -> dict[str, np.ndarray] | None:
+        """Where ``collect`` continues: the pending observation batch and the running
+        episode sums (None before the first ``collect``). A resume stores and restores it."""
+        if self._next_obs is None:
+            return None
+        return {"obs": np.array(self._next_obs, dtype=np.float32),
+                "ep_return": self._ep_return.copy(), "ep_length": self._ep_length.copy()}
+
+    def set_rollout_state(self, obs: np.ndarray, ep_return: np.ndarray,
+                          ep_length: np.ndarray) -> None:
+        """Make the next ``collect`` continue from ``obs`` (envs already in that state)
+        instead of resetting the envs."""
+        self._next_obs = np.asarray(obs, dtype=np.float32)
+        self._ep_return[:] = ep_return
+        self._ep_length[:] = ep_length
+
     def load_state_dict(self, state: dict[str, Any]) -> None:
         """Restore ``state_dict()``'s output; the networks' shapes must match."""
         missing = {"model", "optimizer", "generator", "global_step", "num_updates"} - set(state)

@@ -13,28 +13,25 @@ Seeds. Episode ``k`` of env ``i`` resets with ``episode_seed(seed, i, k)``, a ha
 so training never sees an evaluation start. A worker that crashed and was replaced
 continues from a new stream (``ProcessVectorEnv`` offsets its seed), never repeating one.
 
-Resume = deterministic replay. Plant states (FMU internals) cannot be pickled, so the
-checkpoint stores per env the seed of its current episode and the actions taken since that
-episode's reset. On resume every worker resets with that seed and replays the actions
-(``SeededEpisodes``' ``replay`` reset option); the resulting observations must equal the
-stored last observation batch bit for bit (else ``ValueError``). PPO then continues from
-its stored parameters, optimiser moments, RNG state, episode accumulators and that batch,
-so a resumed run gives the same parameters and metrics as an uninterrupted one.
+Resume = deterministic replay (``agent.replay``): the checkpoint stores per env the seed of
+its current episode and the actions since its reset; on resume every worker replays them,
+and the resulting observations must equal the stored batch bit for bit (else
+``ValueError``). PPO then continues from its stored parameters, optimiser moments, RNG
+state and ``PPO.rollout_state``, so a resumed run gives the same parameters and metrics as
+an uninterrupted one. Files are written atomically (``agent.runfiles``); the trained agent
+is ``model.pt`` (``agent.trained``).
 """
 
 from __future__ import annotations
 
 import contextlib
-import csv
 import dataclasses
 import functools
-import io
 import json
 import logging
 import math
 import os
 import shutil
-import subprocess
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
@@ -44,15 +41,15 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 import torch
-from gymnasium import spaces
-from gymnasium.vector import VectorWrapper
-from gymnasium.vector.utils import iterate
 from tqdm import tqdm
 
 from agent.checkpoint import read_checkpoint
 from agent.mappo import PAPER_PRIOR_SIZES, AlgoConfig, get_algorithm, make_agent
 from agent.ppo import PPO, lr_at
-from agent.prior import ModelPrior, PriorReport, load_prior, save_prior
+from agent.prior import PriorReport, load_prior, save_prior
+from agent.replay import ReplayRecorder, SeededEpisodes, episode_seed
+from agent.runfiles import atomic_write, git_revision, write_metrics_csv, write_text
+from agent.trained import save_model
 from twin.env import BoltPostureEnv, PlantKind
 from twin.scenario import Scenario, load_scenario
 from twin.vector import ProcessVectorEnv
@@ -66,12 +63,8 @@ log = logging.getLogger(__name__)
 EnvFactory = Callable[[], gym.Env[Any, Any]]
 #: Evaluation episode j starts from seed EVAL_SEED_BASE + j (same set at every evaluation).
 EVAL_SEED_BASE = 10_000
-#: Training episode seeds lie in [TRAIN_SEED_FLOOR, 2 * TRAIN_SEED_FLOOR): never an eval seed.
-TRAIN_SEED_FLOOR = 1 << 62
 CHECKPOINT_FORMAT = "bolttwin.train"
 CHECKPOINT_VERSION = 2
-MODEL_FORMAT = "bolttwin.model"
-MODEL_VERSION = 2
 #: Metrics columns measured with the wall clock (they differ between identical runs).
 WALL_CLOCK_COLUMNS: tuple[str, ...] = (
     "wall_s", "rollout/sps", "rollout/collect_sps", "rollout/env_s", "rollout/agent_s",
@@ -83,85 +76,6 @@ RESUME_KEYS: tuple[str, ...] = ("scenario_paths", "seed", "num_envs", "num_steps
 
 
 # --------------------------------------------------------------------------- env side
-def episode_seed(stream: int, index: int, episode: int) -> int:
-    """Reset seed of episode ``episode`` of env ``index`` in seed stream ``stream`` (the
-    training seed, or a replacement worker's): a hash in ``[2**62, 2**63)``."""
-    words = np.random.SeedSequence([stream, index, episode]).generate_state(2, np.uint32)
-    return TRAIN_SEED_FLOOR | ((int(words[0]) << 32 | int(words[1])) & (TRAIN_SEED_FLOOR - 1))
-
-
-def encode_action(action: Any) -> list[float]:
-    """One env action as plain floats (tree: ``[path, magnitude]``); float32 values
-    survive the round trip through a Python float exactly."""
-    if isinstance(action, dict):
-        magnitude = np.asarray(action["magnitude"]).reshape(-1)
-        return [int(action["path"]), *(float(m) for m in magnitude)]
-    return [float(v) for v in np.asarray(action).reshape(-1)]
-
-
-def decode_action(space: spaces.Space[Any], values: Sequence[float]) -> Any:
-    """Inverse of ``encode_action`` for ``space``: the values a vector env would send."""
-    if isinstance(space, spaces.Dict):
-        return {"path": np.int64(values[0]),
-                "magnitude": np.asarray(values[1:], dtype=space["magnitude"].dtype)}
-    return np.asarray(values, dtype=space.dtype)
-
-
-class SeededEpisodes(gym.Wrapper[Any, Any, Any, Any]):
-    """Seeds every episode explicitly and replays a checkpointed episode.
-
-    * ``reset()``: the next episode of the stream, seed ``episode_seed(stream, index, k)``.
-    * ``reset(seed=s)``: restart the sequence from stream ``s`` (a replacement worker).
-    * ``reset(options={"replay": {"seed": s, "actions": [...], "stream": ..., "episode":
-      ...}})``: reset with seed ``s``, then step through ``actions`` (``encode_action``
-      lists) and return the last observation and info; ``stream``/``episode`` (optional)
-      set the sequence position, so later episodes continue it. If the episode ends during
-      the replay, ``info["replay_error"]`` says so: an exception here would kill the
-      worker, and ``ProcessVectorEnv`` would quietly replace it.
-
-    Every reset info carries ``episode_seed``, ``episode`` and ``stream``.
-    """
-
-    def __init__(self, env: gym.Env[Any, Any], stream: int, index: int) -> None:
-        super().__init__(env)
-        self.stream, self.index, self.episode = int(stream), int(index), -1
-        self.episode_seed: int | None = None
-
-    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None
-              ) -> tuple[Any, dict[str, Any]]:
-        options = dict(options or {})
-        replay = options.pop("replay", None)
-        if replay is not None:
-            return self._replay(replay, options or None)
-        if seed is not None:
-            self.stream, self.episode = int(seed), -1
-        self.episode += 1
-        self.episode_seed = episode_seed(self.stream, self.index, self.episode)
-        obs, info = self.env.reset(seed=self.episode_seed, options=options or None)
-        return obs, self._tag(info)
-
-    def _replay(self, replay: dict[str, Any], options: dict[str, Any] | None
-                ) -> tuple[Any, dict[str, Any]]:
-        self.stream = int(replay.get("stream", self.stream))
-        self.episode = int(replay.get("episode", self.episode))
-        self.episode_seed = int(replay["seed"])
-        obs, info = self.env.reset(seed=self.episode_seed, options=options)
-        actions = replay["actions"]
-        for k, values in enumerate(actions):
-            obs, _, terminated, truncated, info = self.env.step(
-                decode_action(self.action_space, values))
-            if terminated or truncated:
-                info = {**info, "replay_error": (
-                    f"episode (seed {self.episode_seed}) ended at replayed action {k + 1} "
-                    f"of {len(actions)}")}
-                break
-        return obs, self._tag(info)
-
-    def _tag(self, info: dict[str, Any]) -> dict[str, Any]:
-        return {**info, "episode_seed": self.episode_seed, "episode": self.episode,
-                "stream": self.stream}
-
-
 def make_twin_env(scenarios: Scenario | Sequence[Scenario], action_type: str,
                   plant: PlantKind, history: int = 1, estimate: bool = True
                   ) -> gym.Env[Any, Any]:
@@ -173,54 +87,6 @@ def make_twin_env(scenarios: Scenario | Sequence[Scenario], action_type: str,
 def _worker_env(base: EnvFactory, stream: int, index: int) -> SeededEpisodes:
     """Module level, so ``functools.partial`` of it pickles into a spawned worker."""
     return SeededEpisodes(base(), stream, index)
-
-
-class ReplayRecorder(VectorWrapper):
-    """Keeps each env's replay state (stream, episode, seed, actions since its reset) and
-    the wall time spent inside the vector env's ``step``."""
-
-    def __init__(self, env: gym.vector.VectorEnv) -> None:
-        super().__init__(env)
-        self.states: list[dict[str, Any]] = [{} for _ in range(env.num_envs)]
-        self.env_s = 0.0
-
-    def restore(self, states: Sequence[dict[str, Any]]) -> tuple[np.ndarray, dict[str, Any]]:
-        """Reset every env into ``states`` by replay; returns the observation batch.
-
-        ``ValueError`` if a replay ended its episode early (the twin is not reproducing).
-        """
-        if len(states) != self.num_envs:
-            raise ValueError(f"replay: {len(states)} env states for {self.num_envs} envs")
-        seeds = [int(s["stream"]) for s in states]  # a replaced worker continues from these
-        obs, infos = self.env.reset(seed=seeds, options=[{"replay": dict(s)} for s in states])
-        errors = infos.get("replay_error")
-        if errors is not None:
-            bad = [f"env {i}: {errors[i]}" for i in np.flatnonzero(infos["_replay_error"])]
-            raise ValueError("replay failed: " + "; ".join(bad))
-        self.states = [{**dict(s), "actions": list(s["actions"])} for s in states]
-        return obs, infos
-
-    def step(self, actions: Any) -> tuple[Any, np.ndarray, np.ndarray, np.ndarray,
-                                          dict[str, Any]]:
-        start = time.perf_counter()
-        obs, rewards, terminated, truncated, infos = self.env.step(actions)
-        self.env_s += time.perf_counter() - start
-        for state, action in zip(self.states, iterate(self.env.action_space, actions),
-                                 strict=True):
-            state["actions"].append(encode_action(action))
-        for i in np.flatnonzero(terminated | truncated):
-            self._new_episode(int(i), infos)
-        return obs, rewards, terminated, truncated, infos
-
-    def _new_episode(self, i: int, infos: dict[str, Any]) -> None:
-        state = self.states[i]
-        if infos.get("_episode_seed") is not None and infos["_episode_seed"][i]:
-            state.update(seed=int(infos["episode_seed"][i]), episode=int(infos["episode"][i]),
-                         stream=int(infos["stream"][i]))
-        else:  # an env that does not report (should not happen): the next of its stream
-            state["episode"] += 1
-            state["seed"] = episode_seed(state["stream"], i, state["episode"])
-        state["actions"] = []
 
 
 # --------------------------------------------------------------------------- evaluation
@@ -258,53 +124,6 @@ def evaluate(ppo: PPO, env: gym.Env[Any, Any], episodes: int,
             "eval/final_offset_mm": float(np.mean(offsets)),
             "eval/false_accept_rate": float(np.mean(false)),
             "eval/wall_s": time.perf_counter() - start, "eval/agent_s": agent_s}
-
-
-# --------------------------------------------------------------------------- files
-def _atomic_write(path: Path, write: Callable[[io.BufferedWriter], None]) -> None:
-    """Write ``path`` through a temporary file and ``os.replace``: never half a file."""
-    tmp = path.with_name(path.name + ".tmp")
-    with open(tmp, "wb") as f:
-        write(f)
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(tmp, path)
-
-
-def _write_text(path: Path, text: str) -> None:
-    _atomic_write(path, lambda f: f.write(text.encode("utf-8")))
-
-
-def git_revision() -> str:
-    """``git rev-parse HEAD`` of the project, or ``"unknown"``."""
-    try:
-        out = subprocess.run(["git", "rev-parse", "HEAD"], cwd=Path(__file__).resolve().parent,
-                             capture_output=True, text=True, timeout=10, check=True)
-    except (OSError, subprocess.SubprocessError):
-        return "unknown"
-    return out.stdout.strip() or "unknown"
-
-
-def _metric_columns(rows: Sequence[dict[str, float]]) -> list[str]:
-    keys = {k for row in rows for k in row} - {"global_step", "wall_s"}
-    return ["global_step", "wall_s", *sorted(keys)]
-
-
-def write_metrics_csv(path: Path, rows: Sequence[dict[str, float]]) -> None:
-    """All rows, union of their columns; a value a row lacks is empty; floats as repr."""
-    buf = io.StringIO()
-    columns = _metric_columns(rows)
-    writer = csv.writer(buf, lineterminator="\n")
-    writer.writerow(columns)
-    for row in rows:
-        writer.writerow(["" if k not in row else repr(float(row[k])) for k in columns])
-    _write_text(path, buf.getvalue())
-
-
-def read_metrics_csv(path: Path) -> list[dict[str, float]]:
-    """Rows of ``write_metrics_csv`` (empty cells left out)."""
-    with open(path, newline="", encoding="utf-8") as f:
-        return [{k: float(v) for k, v in row.items() if v != ""} for row in csv.DictReader(f)]
 
 
 def load_checkpoint(path: str | Path) -> dict[str, Any]:
@@ -387,19 +206,10 @@ def _check_args(total_steps: int, seed: int, num_envs: int, num_steps: int, eval
         raise ValueError(f"train: stop_after = {stop_after!r}: expected None or an int >= 1")
 
 
-def _rollout_state(ppo: PPO) -> dict[str, torch.Tensor]:
-    # PPO keeps the pending observation batch and episode sums privately; a resume needs them
-    return {"obs": torch.from_numpy(np.array(ppo._next_obs, dtype=np.float32)),
-            "ep_return": torch.from_numpy(ppo._ep_return.copy()),
-            "ep_length": torch.from_numpy(ppo._ep_length.copy())}
-
-
-def _set_rollout_state(ppo: PPO, obs: np.ndarray, ep_return: np.ndarray,
-                       ep_length: np.ndarray) -> None:
-    """Start ``collect`` from ``obs`` (it resets the envs only while ``_next_obs`` is None)."""
-    ppo._next_obs = np.asarray(obs, dtype=np.float32)
-    ppo._ep_return[:] = ep_return
-    ppo._ep_length[:] = ep_length
+def _tensors(state: dict[str, np.ndarray] | None) -> dict[str, torch.Tensor]:
+    if state is None:
+        raise ValueError("train: no rollout to checkpoint yet (collect has not run)")
+    return {key: torch.from_numpy(value) for key, value in state.items()}
 
 
 class _Run:
@@ -451,9 +261,9 @@ class _Run:
                 "algo": self.algo.to_dict(), "run": dict(self.settings),
                 "scenario": self._scenario_dumps(), "ppo": ppo.state_dict(),
                 "global_step": ppo.global_step, "metrics": self.metrics, "evals": self.evals,
-                "envs": {**_rollout_state(ppo), "replay": recorder.states},
+                "envs": {**_tensors(ppo.rollout_state()), "replay": recorder.states},
                 "timing": dict(self.timing)}
-        _atomic_write(self.checkpoint, lambda f: torch.save(data, f))
+        atomic_write(self.checkpoint, lambda tmp: torch.save(data, tmp))
 
     def write_config(self, scenario_paths: Sequence[Path], prior: PriorReport | None) -> None:
         config = {"algo": self.algo.to_dict(), **self.settings,
@@ -462,18 +272,10 @@ class _Run:
                                         for p in scenario_paths},
                   "git_revision": git_revision(),
                   "prior": None if prior is None else dataclasses.asdict(prior)}
-        _write_text(self.run_dir / "config.json", json.dumps(config, indent=2) + "\n")
+        write_text(self.run_dir / "config.json", json.dumps(config, indent=2) + "\n")
 
     def save_model(self, ppo: PPO) -> None:
-        spec = ppo.spec
-        spaces_ = {"obs_dim": ppo.obs_dim, "action": {"kind": spec.kind, "dim": spec.dim,
-                                                      "low": list(spec.low),
-                                                      "high": list(spec.high)}}
-        data = {"format": MODEL_FORMAT, "version": MODEL_VERSION, "algo": self.algo.to_dict(),
-                "spaces": spaces_,
-                "ppo_config": dataclasses.asdict(ppo.config), "model": ppo.model.state_dict(),
-                "prior_alpha": ppo.prior_alpha, "global_step": ppo.global_step}
-        _atomic_write(self.run_dir / "model.pt", lambda f: torch.save(data, f))
+        save_model(self.run_dir, ppo, self.algo)
 
 
 def _eval_due(step: int, prev: int, every: int, total: int) -> bool:
@@ -671,7 +473,7 @@ def _start_rollouts(run: _Run, ppo: PPO, envs: ReplayRecorder,
         states = [{"stream": seed, "episode": 0, "seed": episode_seed(seed, i, 0),
                    "actions": []} for i in range(n)]
         obs, _ = envs.restore(states)
-        _set_rollout_state(ppo, obs, np.zeros(n), np.zeros(n, dtype=np.int64))
+        ppo.set_rollout_state(obs, np.zeros(n), np.zeros(n, dtype=np.int64))
         return
     stored = data["envs"]
     obs, _ = envs.restore(stored["replay"])
@@ -681,7 +483,7 @@ def _start_rollouts(run: _Run, ppo: PPO, envs: ReplayRecorder,
         raise ValueError(f"checkpoint {str(run.checkpoint)!r}: replaying the episodes gave "
                          f"other observations than stored (envs {rows}): the twin or the "
                          "scenario is not the one the run was trained on")
-    _set_rollout_state(ppo, obs, stored["ep_return"].numpy(), stored["ep_length"].numpy())
+    ppo.set_rollout_state(obs, stored["ep_return"].numpy(), stored["ep_length"].numpy())
 
 
 def _loop(run: _Run, ppo: PPO, envs: ReplayRecorder, eval_env: gym.Env[Any, Any] | None,
@@ -756,64 +558,5 @@ def _postfix(row: dict[str, float], evals: list[dict[str, float]]) -> dict[str, 
     return out
 
 
-# --------------------------------------------------------------------------- trained agents
-def load_trained(run_dir: str | os.PathLike[str]) -> tuple[PPO, AlgoConfig]:
-    """The agent of ``run_dir/model.pt`` (+ ``prior.pt``), ready for ``PPO.act``, and its
-    algorithm."""
-    path = Path(run_dir) / "model.pt"
-    data = read_checkpoint(path, "trained model", MODEL_FORMAT,
-                           ("algo", "spaces", "ppo_config", "model", "prior_alpha",
-                            "global_step"), MODEL_VERSION)
-    algo = AlgoConfig.from_dict(data["algo"])
-    prior: Any = None
-    if algo.uses_prior:
-        prior = (ModelPrior(algo.layout) if algo.prior_source == "model"
-                 else load_prior(Path(run_dir) / "prior.pt")[0])
-    obs_space, act_space = _spaces(data["spaces"], path)
-    ppo = PPO(type(algo.ppo)(**data["ppo_config"]), obs_space, act_space, prior=prior)
-    ppo.model.load_state_dict(data["model"])
-    ppo.prior_alpha = float(data["prior_alpha"])
-    ppo.global_step = int(data["global_step"])
-    return ppo, algo
-
-
-def _spaces(stored: Any, path: Path) -> tuple[spaces.Box, spaces.Space[Any]]:
-    """The observation and action space a model was trained with (``model.pt`` entry)."""
-    try:
-        obs_dim, action = int(stored["obs_dim"]), stored["action"]
-        low = np.asarray(action["low"], np.float32)
-        high = np.asarray(action["high"], np.float32)
-        obs = spaces.Box(-np.inf, np.inf, (obs_dim,), np.float32)
-        if action["kind"] == "tree":
-            act: spaces.Space[Any] = spaces.Dict({
-                "path": spaces.Discrete(int(action["dim"])),
-                "magnitude": spaces.Box(low, high, dtype=np.float32)})
-        else:
-            act = spaces.Box(low, high, dtype=np.float32)
-    except (KeyError, TypeError, ValueError) as exc:
-        raise ValueError(f"trained model {str(path)!r}: entry 'spaces' = {stored!r} is not a "
-                         f"space description ({exc})") from None
-    return obs, act
-
-
-class TrainedAgentPolicy:
-    """A trained agent as an evaluation policy: deterministic ``act(obs)`` per observation,
-    with the action type and observation layout its environment must have."""
-
-    def __init__(self, ppo: PPO, algo: AlgoConfig) -> None:
-        self.ppo, self.action_type, self.layout = ppo, algo.action_type, algo.layout
-
-    def act(self, obs: np.ndarray) -> Any:
-        return self.ppo.act(obs, deterministic=True)
-
-
-def load_trained_policy(run_dir: str | os.PathLike[str]) -> TrainedAgentPolicy:
-    """``agent.policies.load_policy`` entry: the run's agent with its action type."""
-    return TrainedAgentPolicy(*load_trained(run_dir))
-
-
-__all__ = ["EVAL_SEED_BASE", "WALL_CLOCK_COLUMNS", "ReplayRecorder", "SeededEpisodes",
-           "TrainResult", "decode_action", "encode_action", "episode_seed", "evaluate",
-           "git_revision", "load_checkpoint", "load_trained", "load_trained_policy",
-           "make_twin_env",
-           "read_metrics_csv", "train", "write_metrics_csv"]
+__all__ = ["EVAL_SEED_BASE", "WALL_CLOCK_COLUMNS", "TrainResult", "evaluate",
+           "load_checkpoint", "make_twin_env", "train"]

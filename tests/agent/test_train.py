@@ -20,16 +20,13 @@ from tiny_env import TinyPostureEnv
 
 from agent import cli
 from agent.mappo import ALGORITHMS
+from agent.replay import TRAIN_SEED_FLOOR, SeededEpisodes, encode_action, episode_seed
+from agent.runfiles import read_metrics_csv
 from agent.train import (
     EVAL_SEED_BASE,
-    TRAIN_SEED_FLOOR,
     WALL_CLOCK_COLUMNS,
-    SeededEpisodes,
     TrainResult,
-    encode_action,
-    episode_seed,
     load_checkpoint,
-    read_metrics_csv,
     train,
 )
 from twin.scenario import default_scenario_path

@@ -1,0 +1,73 @@
+"""The files of a run and of an evaluation: atomic writes, the metrics table, the revision.
+
+Every file the project writes for the user (checkpoints, models, priors, configs, metrics,
+evaluation parts) goes through ``atomic_write``, so an interrupted job never leaves half a
+file where a resume would read it.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import os
+import subprocess
+from collections.abc import Callable, Sequence
+from pathlib import Path
+from typing import Any
+
+
+def atomic_write(path: Path, write: Callable[[Path], Any]) -> None:
+    """``write(tmp)`` writes a temporary file beside ``path``, which then replaces ``path``
+    (``os.replace``, after an fsync): readers see the old file or the new one, never half.
+    A failed write removes the temporary file."""
+    path = Path(path)
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    try:
+        write(tmp)
+        with open(tmp, "rb") as f:
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
+
+
+def write_text(path: Path, text: str) -> None:
+    """``atomic_write`` of UTF-8 text."""
+    atomic_write(path, lambda tmp: tmp.write_bytes(text.encode("utf-8")))
+
+
+def git_revision() -> str:
+    """``git rev-parse HEAD`` of the project, or ``"unknown"``."""
+    try:
+        out = subprocess.run(["git", "rev-parse", "HEAD"], cwd=Path(__file__).resolve().parent,
+                             capture_output=True, text=True, timeout=10, check=True)
+    except (OSError, subprocess.SubprocessError):
+        return "unknown"
+    return out.stdout.strip() or "unknown"
+
+
+def _metric_columns(rows: Sequence[dict[str, float]]) -> list[str]:
+    keys = {k for row in rows for k in row} - {"global_step", "wall_s"}
+    return ["global_step", "wall_s", *sorted(keys)]
+
+
+def write_metrics_csv(path: Path, rows: Sequence[dict[str, float]]) -> None:
+    """All rows, union of their columns; a value a row lacks is empty; floats as repr."""
+    buf = io.StringIO()
+    columns = _metric_columns(rows)
+    writer = csv.writer(buf, lineterminator="\n")
+    writer.writerow(columns)
+    for row in rows:
+        writer.writerow(["" if k not in row else repr(float(row[k])) for k in columns])
+    write_text(path, buf.getvalue())
+
+
+def read_metrics_csv(path: Path) -> list[dict[str, float]]:
+    """Rows of ``write_metrics_csv`` (empty cells left out)."""
+    with open(path, newline="", encoding="utf-8") as f:
+        return [{k: float(v) for k, v in row.items() if v != ""} for row in csv.DictReader(f)]
+
+
+__all__ = ["atomic_write", "git_revision", "read_metrics_csv", "write_metrics_csv",
+           "write_text"]
