@@ -34,7 +34,7 @@ if TYPE_CHECKING:
 
 #: Names of ``agent.mappo.ALGORITHMS`` for the help text (``train`` checks the name).
 ALGO_NAMES = ("ppo, ppo_tree, ppo_adaptive, mappo_paper, mappo, mappo_noprior, mappo_product, "
-              "mappo_noresidual, mappo_residual_only")
+              "mappo_noresidual, mappo_residual_only, ppo_shaft")
 
 #: Evaluation rows shown in the summary (evenly spaced, first and last included).
 SUMMARY_ROWS = 6
@@ -136,6 +136,45 @@ def summary_lines(result: TrainResult) -> list[str]:
     return lines
 
 
+def add_export_parser(subparsers: Any) -> argparse.ArgumentParser:
+    """Add the ``export`` sub-command (``agent.export``)."""
+    p = subparsers.add_parser(
+        "export", help="export a trained run: ONNX actor, policy FMU or closed loop as SSP",
+        description="Export the deterministic policy of a training run folder.")
+    p.add_argument("run_dir", type=Path, metavar="RUN_DIR", help="training run folder")
+    what = p.add_mutually_exclusive_group(required=True)
+    what.add_argument("--onnx", type=Path, metavar="OUT.onnx", help="the actor as ONNX")
+    what.add_argument("--fmu", type=Path, metavar="OUT.fmu",
+                      help="a policy FMU (FMI 2.0 CS, plain C; shaft runs without estimate)")
+    what.add_argument("--ssp", type=Path, metavar="OUT.ssp",
+                      help="the closed loop policy -> servo -> bolt as SSP 1.0")
+    p.add_argument("--scenario", default=None,
+                   help="--ssp: scenario whose parameters the loop gets (default: the default)")
+    p.add_argument("--pose", type=float, nargs=4, default=None,
+                   metavar=("THETA_XZ", "THETA_YZ", "S_X", "S_Y"),
+                   help="--ssp: initial bolt pose (deg, deg, mm, mm; default: the "
+                        "scenario's episode of --seed)")
+    p.add_argument("--seed", type=int, default=0, help="--ssp: episode seed of the pose")
+    p.set_defaults(func=cmd_export)
+    return p
+
+
+def cmd_export(args: argparse.Namespace) -> int:
+    """Run ``export`` and print what was written."""
+    from agent import export
+
+    if args.onnx is not None:
+        out = export.export_onnx(args.run_dir, args.onnx)
+    elif args.fmu is not None:
+        out = export.export_fmu(args.run_dir, args.fmu)
+    else:
+        from agent.ssp import export_ssp
+
+        out = export_ssp(args.run_dir, args.ssp, args.scenario, args.pose, args.seed)
+    print(f"wrote {out}")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The full ``bolttwin`` command: the twin's commands plus train / evaluate / report.
 
@@ -151,6 +190,7 @@ def build_parser() -> argparse.ArgumentParser:
     add_table_flag(add_train_parser(sub))
     add_table_flag(add_evaluate_parser(sub))
     add_report_parser(sub)
+    add_export_parser(sub)
     return parser
 
 

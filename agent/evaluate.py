@@ -155,7 +155,9 @@ def _env(task: EvalTask, policy: Policy) -> Any:
     """One env per (scenario, acceptance, action type, layout, plant) per process, reused
     across tasks."""
     layout = policy.layout
-    key = (task.scenario_file, task.acceptance, policy.action_type, layout, task.plant)
+    controller = getattr(policy, "controller", None)  # a controller FMU runs in the loop
+    key = (task.scenario_file, task.acceptance, policy.action_type, layout, task.plant,
+           controller)
     if key not in _ENVS:
         from twin.env import BoltPostureEnv
 
@@ -164,7 +166,8 @@ def _env(task: EvalTask, policy: Policy) -> Any:
         _ENVS[key] = BoltPostureEnv(_scenario(task.scenario_file, task.acceptance),
                                     action_type=policy.action_type,  # type: ignore[arg-type]
                                     plant=task.plant,  # type: ignore[arg-type]
-                                    history=layout.history, estimate=layout.estimate)
+                                    history=layout.history, estimate=layout.estimate,
+                                    controller=controller)
     return _ENVS[key]
 
 

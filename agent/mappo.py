@@ -74,8 +74,8 @@ from twin.observation import OBS_BOUND, ObservationLayout
 from twin.rewards import REWARDS
 from twin.scenario import Scenario
 
-AlgoActionType = Literal["tree", "flat"]
-ALGO_ACTION_TYPES: tuple[str, ...] = ("tree", "flat")
+AlgoActionType = Literal["tree", "flat", "shaft"]
+ALGO_ACTION_TYPES: tuple[str, ...] = ("tree", "flat", "shaft")
 PriorSource = Literal["network", "model"]
 PRIOR_SOURCES: tuple[str, ...] = ("network", "model")
 #: Prior training set sizes and epochs of the paper (section 5): 4000 / 1000 / 50.
@@ -98,7 +98,8 @@ class AlgoConfig:
 
     name: str
     action_type: AlgoActionType
-    """``tree`` (four root-to-leaf paths + magnitude) or ``flat`` (the six primitives)."""
+    """``tree`` (four root-to-leaf paths + magnitude), ``flat`` (the six primitives) or
+    ``shaft`` (the raw shaft move: the chain a policy FMU can run, see ``agent.export``)."""
     prior: PriorMode
     """How the prior enters the path choice: ``none``, ``mixture`` or ``product``."""
     reward: str
@@ -203,6 +204,8 @@ ALGORITHMS: dict[str, AlgoConfig] = {a.name: a for a in (
     _algo("mappo_product", "tree", "product", "adaptive"),
     _algo("mappo_noresidual", "tree", "product", "adaptive", "model"),
     _algo("mappo_residual_only", "tree", "none", "adaptive", "model", residual=True),
+    # deployable as a plain-C policy FMU (with --no-estimate): raw shaft moves, no prior
+    _algo("ppo_shaft", "shaft", "none", "adaptive"),
 )}
 
 

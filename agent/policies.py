@@ -7,6 +7,10 @@
   [-1, 1]) from an RNG seeded per episode, so an episode is the same on any worker;
 * ``rule``: the paper's prior-knowledge rule per root (``twin.controllers.rule_action``);
 * ``geometric``: the contact-aware controller (``twin.controllers.geometric_action``);
+* a ``.fmu`` file, or a ``.yaml`` mapping file of role ``controller``: a controller FMU (the
+  policy FMU of ``bolttwin export --fmu``, or a third party's) run *inside* the
+  co-simulation (``ControllerFmuPolicy``): the env passes it each vision frame and it sets
+  the shaft setpoint itself;
 * anything else: a training run folder (``model.pt`` + ``config.json``) loaded through
   ``agent.train.load_trained_policy(run_dir)``, imported only when needed.
 
@@ -115,6 +119,32 @@ class TrainedPolicy:
         return self._inner.act(obs)
 
 
+class ControllerFmuPolicy:
+    """A controller FMU in the loop: the env is built with ``controller`` and ignores the
+    action, so ``act`` returns a placeholder move."""
+
+    action_type = "shaft"
+    layout = ObservationLayout(estimate=False)
+
+    def __init__(self, path: Path) -> None:
+        if not path.is_file():
+            raise PolicyError(f"--policy = {str(path)!r}: no such file; expected a controller "
+                              "FMU (bolttwin export --fmu) or a controller mapping file")
+        self.controller = str(path.resolve())
+        self.name = path.stem
+
+    def reset(self, *, seed: int, scenario: Scenario) -> None:
+        pass
+
+    def act(self, obs: np.ndarray) -> np.ndarray:
+        return np.zeros(2, dtype=np.float32)
+
+
+def is_controller_spec(spec: str) -> bool:
+    """Whether ``--policy`` names a controller FMU or a controller mapping file."""
+    return Path(spec).suffix in {".fmu", ".yaml", ".yml"}
+
+
 def _check_run_folder(run_dir: Path, spec: str) -> None:
     if not run_dir.is_dir():
         raise PolicyError(f"--policy = {spec!r}: no such run folder; expected "
@@ -130,6 +160,10 @@ def _check_run_folder(run_dir: Path, spec: str) -> None:
     except (OSError, UnicodeDecodeError, json.JSONDecodeError) as err:
         raise PolicyError(f"{config}: corrupt run config ({err}); expected the JSON "
                           "written by agent.train") from None
+
+
+#: Public name: ``agent.export`` checks a run folder the same way.
+check_run_folder = _check_run_folder
 
 
 def load_trained_policy(run_dir: Path) -> TrainedPolicy:
@@ -160,6 +194,8 @@ def load_policy(spec: str) -> Policy:
         return RandomPolicy()
     if spec in CONTROLLERS:
         return ControllerPolicy(spec)
+    if is_controller_spec(spec):
+        return ControllerFmuPolicy(Path(spec))
     run_dir = Path(spec)
     _check_run_folder(run_dir, spec)
     return load_trained_policy(run_dir)
@@ -169,6 +205,10 @@ def policy_fingerprint(spec: str) -> str:
     """What identifies a policy's behaviour: the name, or a run's ``model.pt`` digest."""
     if spec in BUILTIN_POLICIES:
         return spec
+    if is_controller_spec(spec):  # the artefact itself identifies it
+        path = Path(spec)
+        digest = hashlib.sha256(path.read_bytes()).hexdigest()[:16] if path.is_file() else "?"
+        return f"controller:{path.resolve()}:{digest}"
     model = Path(spec) / "model.pt"
     digest = hashlib.sha256(model.read_bytes()).hexdigest()[:16] if model.is_file() else "?"
     return f"run:{Path(spec).resolve()}:{digest}"
@@ -176,6 +216,7 @@ def policy_fingerprint(spec: str) -> str:
 
 __all__ = [
     "BUILTIN_POLICIES",
+    "ControllerFmuPolicy",
     "ControllerPolicy",
     "Policy",
     "PolicyError",

@@ -24,7 +24,9 @@ repeats the previous one and the estimator skips it.
 spaces and what each action asks of the shaft under the scenario's ``rotation_model``
 (``contact``: the contact-aware joint model on the station's estimate; ``lever``: the
 earlier lever-only reading). Setpoints are clipped to ``shaft_travel_max_mm`` round the
-engagement position.
+engagement position. With ``controller`` (a controller FMU or mapping file, ``fmu`` plant)
+the action is ignored: the controller FMU in the co-simulation gets each newest vision frame
+and sets the shaft setpoint itself (``twin.plant.FmuPlant.step_controlled``).
 
 ## Reward
 ``scenario.episode.reward`` of ``twin.rewards`` on the posture loss (2-norm of the true
@@ -65,7 +67,7 @@ import logging
 import math
 from collections import deque
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import asdict, dataclass
 from typing import Any, ClassVar, Literal
 
 import gymnasium as gym
@@ -89,12 +91,18 @@ ScenarioSpec = Scenario | str
 BEARING_GAP_MM = BoltModelParams.__dataclass_fields__["bearing_gap_mm"].default
 
 
-def make_plant(scenario: Scenario, kind: PlantKind) -> Plant:
-    """The plant of a scenario: co-simulated FMUs (``fmu``) or in-process models."""
+def make_plant(scenario: Scenario, kind: PlantKind, controller: str | None = None) -> Plant:
+    """The plant of a scenario: co-simulated FMUs (``fmu``) or in-process models; with a
+    ``controller`` FMU (or controller mapping file) in the loop (``fmu`` only)."""
     if kind == "inprocess":
+        if controller is not None:
+            raise ValueError(f"controller {controller}: a controller FMU needs plant 'fmu'")
         return InProcessPlant(scenario)
     if kind == "fmu":
-        return FmuPlant(scenario)
+        if controller is None:
+            return FmuPlant(scenario)
+        return FmuPlant(scenario, controller=controller,
+                        controller_parameters=controller_parameters(scenario))
     raise ValueError(f"plant = {kind!r}: expected 'fmu' or 'inprocess'")
 
 
@@ -110,6 +118,17 @@ def joint_context(scenario: Scenario) -> JointContext:
         noise_mm=sn.vision_noise_mm, noise_deg=sn.vision_noise_deg,
         wall_friction=scenario.joint.friction_wall,
         servo_saturation_mm=st.servo_v_max_mm_s / st.servo_kp_per_s)
+
+
+def controller_parameters(scenario: Scenario) -> dict[str, float]:
+    """What a controller FMU in the loop is told per episode: the joint context
+    (``JointContext`` field names and units), the travel limit and its sample period (one
+    env step)."""
+    values = {k: float(v) for k, v in asdict(joint_context(scenario)).items()}
+    values["shaft_travel_max_mm"] = float(scenario.episode.shaft_travel_max_mm)
+    values["sample_period_s"] = (scenario.plant.communication_step_s
+                                 * scenario.communication_steps_per_env_step)
+    return values
 
 
 @dataclass
@@ -130,7 +149,8 @@ class BoltPostureEnv(gym.Env[np.ndarray, Any]):
 
     def __init__(self, scenario: ScenarioSpec | Sequence[ScenarioSpec] | None = None,
                  action_type: ActionType = "tree", plant: PlantKind = "fmu",
-                 history: int = 1, estimate: bool = True) -> None:
+                 history: int = 1, estimate: bool = True, controller: str | None = None
+                 ) -> None:
         if action_type not in ACTION_TYPES:
             raise ValueError(f"action_type = {action_type!r}: expected one of {ACTION_TYPES}")
         if plant not in ("fmu", "inprocess"):
@@ -150,6 +170,7 @@ class BoltPostureEnv(gym.Env[np.ndarray, Any]):
                                             dtype=np.float32)
         self.action_space = action_space(action_type)
         self._plant_kind = plant
+        self.controller = controller
         self._index = 0
         self._select(0)
         self._setpoint = np.zeros(2)
@@ -169,7 +190,7 @@ class BoltPostureEnv(gym.Env[np.ndarray, Any]):
     def _select(self, index: int) -> None:
         joint = self._joints[index]
         if joint.plant is None:
-            joint.plant = make_plant(joint.scenario, self._plant_kind)
+            joint.plant = make_plant(joint.scenario, self._plant_kind, self.controller)
         self._index = index
         self.scenario = joint.scenario
         self.context = joint.context
@@ -228,16 +249,19 @@ class BoltPostureEnv(gym.Env[np.ndarray, Any]):
         if self._last is None:
             raise RuntimeError("BoltPostureEnv.step called before reset")
         ep = self.scenario.episode
-        setpoint = self._setpoint + self.shaft_move_mm(action)
-        radius = float(np.hypot(*setpoint))
-        if radius > ep.shaft_travel_max_mm:
-            setpoint *= ep.shaft_travel_max_mm / radius
-        applied = (float(setpoint[0] - self._setpoint[0]), float(setpoint[1] - self._setpoint[1]))
-        self._setpoint = setpoint
+        applied = (0.0, 0.0)
+        if self.controller is None:
+            applied = self._move_to(self._setpoint + self.shaft_move_mm(action))
         self._steps += 1
         remaining = self.max_steps - self._steps
         try:
-            out = self.plant.step((float(setpoint[0]), float(setpoint[1])))
+            if self.controller is None:
+                out = self.plant.step((float(self._setpoint[0]), float(self._setpoint[1])))
+            else:  # the controller FMU decides from the newest frame, as a policy would
+                plant: Any = self.plant
+                out = plant.step_controlled(tuple(self._frames[0]))
+                # it keeps to the travel circle itself: take its setpoint as it is
+                applied = self._move_to(np.array(plant.controller_setpoint()), limit=False)
             error = None if out.is_finite() else "the plant returned non-finite outputs"
         except (BoltModelError, FMUError, ValueError) as err:
             error = str(err)
@@ -269,6 +293,16 @@ class BoltPostureEnv(gym.Env[np.ndarray, Any]):
         return self._observe(), reward, terminated, truncated, info
 
     # ----------------------------------------------------------------- helpers
+    def _move_to(self, setpoint: np.ndarray, limit: bool = True) -> tuple[float, float]:
+        """Take ``setpoint`` (scaled back onto the travel circle); returns the applied move."""
+        travel = self.scenario.episode.shaft_travel_max_mm
+        radius = float(np.hypot(*setpoint))
+        if limit and radius > travel:
+            setpoint *= travel / radius
+        applied = (float(setpoint[0] - self._setpoint[0]), float(setpoint[1] - self._setpoint[1]))
+        self._setpoint = setpoint
+        return applied
+
     def _loss(self, pose: BoltPose) -> float:
         return float(posture_loss(pose.theta_yz_deg, pose.theta_xz_deg, pose.s_y_mm,
                                   pose.s_x_mm, self._joints[self._index].norm))
@@ -354,12 +388,14 @@ def register() -> None:
 
 def make_env(scenario: ScenarioSpec | Sequence[ScenarioSpec] | None = None,
              action_type: ActionType = "tree", plant: PlantKind = "fmu", history: int = 1,
-             estimate: bool = True) -> gym.Env[np.ndarray, Any]:
+             estimate: bool = True, controller: str | None = None
+             ) -> gym.Env[np.ndarray, Any]:
     """``gymnasium.make('BoltPosture-v1', ...)``."""
     register()
     return gym.make(ENV_ID, scenario=scenario, action_type=action_type, plant=plant,
-                    history=history, estimate=estimate)
+                    history=history, estimate=estimate, controller=controller)
 
 
-__all__ = ["BEARING_GAP_MM", "ENV_ID", "BoltPostureEnv", "PlantKind", "joint_context",
+__all__ = ["BEARING_GAP_MM", "ENV_ID", "BoltPostureEnv", "PlantKind", "controller_parameters",
+           "joint_context",
            "make_env", "make_plant", "register"]

@@ -33,25 +33,35 @@ from typing import Literal
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
 from twin.fmu import CoSimFMU, FMUError, FMUFileError
+from twin.observation import CONTEXT_FIELDS
 from twin.yamlio import load_yaml, show_value
 
-RoleName = Literal["servo", "bolt"]
+RoleName = Literal["servo", "bolt", "controller"]
+#: What a controller FMU (the policy in the loop) may take per episode: the joint context of
+#: ``twin.observation`` plus the travel limit and its sample period; each optional.
+CONTROLLER_PARAMETERS: tuple[str, ...] = (*CONTEXT_FIELDS, "shaft_travel_max_mm",
+                                          "sample_period_s")
 
 #: Role interfaces: variables the twin writes (inputs) and reads (outputs), with units.
 ROLE_INPUTS: dict[str, tuple[str, ...]] = {
     "servo": ("x_set_mm", "y_set_mm"),
     "bolt": ("shaft_x_mm", "shaft_y_mm"),
+    "controller": ("theta_xz_deg", "theta_yz_deg", "s_x_mm", "s_y_mm"),  # measured pose
 }
 ROLE_OUTPUTS: dict[str, tuple[str, ...]] = {
     "servo": ("x_mm", "y_mm"),
     "bolt": ("theta_xz_deg", "theta_yz_deg", "s_x_mm", "s_y_mm", "wall_force_n",
              "bearing_force_n", "wall_penetration_mm"),
+    "controller": ("x_set_mm", "y_set_mm"),  # the shaft setpoint, to the servo
 }
 #: Per-episode parameters the twin sets on a role (initial pose of the bolt).
 ROLE_EPISODE_PARAMETERS: dict[str, tuple[str, ...]] = {
     "servo": (),
     "bolt": ("theta_xz0_deg", "theta_yz0_deg", "s_x0_mm", "s_y0_mm"),
+    "controller": CONTROLLER_PARAMETERS,
 }
+#: Episode parameters a mapping may leave out (a third-party controller needs none).
+OPTIONAL_EPISODE_PARAMETERS = frozenset(CONTROLLER_PARAMETERS)
 #: Role outputs a vendor FMU may leave out (the twin then reads 0).
 OPTIONAL_OUTPUTS = frozenset({"wall_force_n", "bearing_force_n", "wall_penetration_mm"})
 
@@ -111,7 +121,11 @@ class Binding:
         """Per-episode role parameters translated to the FMU's names and units."""
         out = dict(self.parameters)
         for name, value in values.items():
-            m = self.episode_parameters[name]
+            m = self.episode_parameters.get(name)
+            if m is None and name in OPTIONAL_EPISODE_PARAMETERS:
+                continue  # a controller that does not take it
+            if m is None:
+                raise KeyError(f"{self.source}: episode parameter {name!r} is not mapped")
             out[m.variable] = m.scale * float(value)
         return out
 
@@ -167,7 +181,7 @@ def load_mapping(path: str | Path) -> Binding:
                              "expected a finite, non-zero unit factor")
     for name in (*ROLE_INPUTS[role], *ROLE_EPISODE_PARAMETERS[role]):
         section = "inputs" if name in ROLE_INPUTS[role] else "episode_parameters"
-        if name not in getattr(spec, section):
+        if name not in getattr(spec, section) and name not in OPTIONAL_EPISODE_PARAMETERS:
             raise _error(path, section, sorted(getattr(spec, section)),
                          f"the {role} role needs {name!r} mapped")
     for name in ROLE_OUTPUTS[role]:
@@ -184,8 +198,8 @@ def load_mapping(path: str | Path) -> Binding:
 def resolve_binding(role: str, spec: str, default_dir: Path, base_dir: Path) -> Binding:
     """``default`` -> the shipped FMU; a ``.yaml``/``.yml`` path -> a mapping file; a
     ``.fmu`` path -> that FMU with the role's own variable names."""
-    default_name = {"servo": "ServoXY.fmu", "bolt": "BoltExudyn.fmu"}[role]
-    if spec == "default":
+    default_name = {"servo": "ServoXY.fmu", "bolt": "BoltExudyn.fmu"}.get(role)
+    if spec == "default" and default_name is not None:
         return Binding.identity(role, default_dir / default_name)
     path = Path(spec) if Path(spec).is_absolute() else base_dir / spec
     if path.suffix in {".yaml", ".yml"}:
@@ -196,8 +210,9 @@ def resolve_binding(role: str, spec: str, default_dir: Path, base_dir: Path) -> 
         return binding
     if path.suffix == ".fmu":
         return Binding.identity(role, path)
-    raise MappingError(f"plant.{role}_fmu = {spec!r}: expected 'default', a .fmu file or a "
-                       f".yaml mapping file")
+    raise MappingError(f"plant.{role}_fmu = {spec!r}: expected "
+                       + ("" if default_name is None else "'default', ")
+                       + "a .fmu file or a .yaml mapping file")
 
 
 def open_fmu(binding: Binding) -> CoSimFMU:
@@ -285,5 +300,5 @@ def _require(fmu: CoSimFMU, src: str, field_path: str, variable: str, causality:
                            "expected a Real / Float64 variable")
 
 
-__all__ = ["Binding", "FMUError", "FMUFileError", "MappingError", "check_binding",
-           "load_mapping", "open_fmu", "resolve_binding"]
+__all__ = ["CONTROLLER_PARAMETERS", "Binding", "FMUError", "FMUFileError", "MappingError",
+           "check_binding", "load_mapping", "open_fmu", "resolve_binding"]

@@ -4,19 +4,25 @@ product path) or as the same models in-process (no FMI; for speed comparisons an
 Both plants take a shaft setpoint (mm, relative to the socket's engagement position)
 and advance one environment step of ``communication_steps`` fixed communication steps.
 The servo steps first and the bolt then follows the servo's new position (Gauss-Seidel).
+
+``FmuPlant`` has a third, optional slot: a ``controller`` FMU (the policy in the loop,
+bound like a vendor servo: a ``.fmu`` with the role's names or a mapping file). It steps
+first, takes the measured pose (``step_controlled``: the station's vision frame) and drives
+the servo's setpoints by connections: policy FMU -> servo FMU -> bolt FMU.
 """
 
 from __future__ import annotations
 
 import math
 import os
+from collections.abc import Mapping
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Protocol
 
 from twin.bolt_model import FMU_PHYSICS_PARAMS, BoltModel, BoltModelParams, BoltPose
 from twin.cosim import Connection, CoSimulation
-from twin.fmu import FMUError
+from twin.fmu import CoSimFMU, FMUError
 from twin.mapping import Binding, MappingError, check_binding, open_fmu, resolve_binding
 from twin.scenario import Scenario, ScenarioError
 from twin.servo import ServoXY
@@ -103,6 +109,22 @@ class InProcessPlant:
         pass
 
 
+def servo_parameters(scenario: Scenario) -> dict[str, float]:
+    """Parameters of the shipped ServoXY FMU for a scenario."""
+    st = scenario.station
+    return {"kp_per_s": st.servo_kp_per_s, "v_max_mm_s": st.servo_v_max_mm_s,
+            "a_max_mm_s2": st.servo_a_max_mm_s2, "substep_s": st.servo_substep_s,
+            "x0_mm": 0.0, "y0_mm": 0.0}
+
+
+def bolt_parameters(scenario: Scenario) -> dict[str, float]:
+    """Parameters of the shipped BoltExudyn FMU for a scenario (the pose not included)."""
+    params = model_params(scenario)
+    values = {k: float(v) for k, v in asdict(params.geometry).items()}
+    values.update({name: float(getattr(params, name)) for name in FMU_PHYSICS_PARAMS})
+    return values
+
+
 def fmu_dir() -> Path:
     """Folder of the built FMUs (``BOLTTWIN_FMU_DIR`` overrides ``build/fmus``)."""
     return Path(os.environ.get("BOLTTWIN_FMU_DIR", DEFAULT_FMU_DIR))
@@ -144,24 +166,28 @@ class FmuPlant:
     once; an episode reset is ``fmi2Reset`` plus new parameters and initialisation.
     """
 
-    def __init__(self, scenario: Scenario, base_dir: Path | None = None) -> None:
+    def __init__(self, scenario: Scenario, base_dir: Path | None = None,
+                 controller: str | Path | None = None,
+                 controller_parameters: Mapping[str, float] | None = None) -> None:
         self.scenario = scenario
         self.n = scenario.communication_steps_per_env_step
         pl = scenario.plant
         base = base_dir or scenario.source_dir
         self.servo = resolve_binding("servo", pl.servo_fmu, fmu_dir(), base)
         self.bolt = resolve_binding("bolt", pl.bolt_fmu, fmu_dir(), base)
-        components = {"servo": open_fmu(self.servo), "bolt": open_fmu(self.bolt)}
+        # a controller given on the command line is relative to the working directory
+        self.controller = (None if controller is None else
+                           resolve_binding("controller", str(Path(controller).resolve()),
+                                           fmu_dir(), base))
+        self._controller_params = dict(controller_parameters or {})
+        bindings = [b for b in (self.controller, self.servo, self.bolt) if b is not None]
+        components: dict[str, CoSimFMU] = {}
         try:
-            for binding in (self.servo, self.bolt):
+            for binding in bindings:
+                components[binding.role] = open_fmu(binding)
                 check_binding(binding, components[binding.role], pl.communication_step_s)
-            connections = [
-                Connection("servo", self.servo.outputs[src].variable, "bolt",
-                           self.bolt.inputs[dst].variable,
-                           self.servo.outputs[src].scale * self.bolt.inputs[dst].scale)
-                for src, dst in (("x_mm", "shaft_x_mm"), ("y_mm", "shaft_y_mm"))]
-            self.sim = CoSimulation(components, connections, pl.communication_step_s,
-                                    order=["servo", "bolt"])
+            self.sim = CoSimulation(components, self._connections(), pl.communication_step_s,
+                                    order=[b.role for b in bindings])
         except BaseException:
             for fmu in components.values():
                 fmu.close()
@@ -174,28 +200,59 @@ class FmuPlant:
                            "wall_force_n", "bearing_force_n", "wall_penetration_mm")]
         self._servo_out = [self.servo.outputs[name] for name in ("x_mm", "y_mm")]
 
+    def _connections(self) -> list[Connection]:
+        """servo -> bolt, and controller -> servo when there is a controller."""
+        links = [("servo", self.servo, "x_mm", "bolt", self.bolt, "shaft_x_mm"),
+                 ("servo", self.servo, "y_mm", "bolt", self.bolt, "shaft_y_mm")]
+        if self.controller is not None:
+            links += [("controller", self.controller, f"{axis}_set_mm", "servo", self.servo,
+                       f"{axis}_set_mm") for axis in ("x", "y")]
+        return [Connection(src, a.outputs[out].variable, dst, b.inputs[inp].variable,
+                           a.outputs[out].scale * b.inputs[inp].scale)
+                for src, a, out, dst, b, inp in links]
+
     def _servo_parameters(self) -> dict[str, float]:
         if not self.servo.source.startswith("<default"):  # a vendor FMU: its mapping decides
             return dict(self.servo.parameters)
-        st = self.scenario.station
-        return {"kp_per_s": st.servo_kp_per_s, "v_max_mm_s": st.servo_v_max_mm_s,
-                "a_max_mm_s2": st.servo_a_max_mm_s2, "substep_s": st.servo_substep_s,
-                "x0_mm": 0.0, "y0_mm": 0.0}
+        return servo_parameters(self.scenario)
 
     def _bolt_parameters(self) -> dict[str, float]:
         if not self.bolt.source.startswith("<default"):
             return {}
-        params = model_params(self.scenario)
-        values = {k: float(v) for k, v in asdict(params.geometry).items()}
-        values.update({name: float(getattr(params, name)) for name in FMU_PHYSICS_PARAMS})
-        return values
+        return bolt_parameters(self.scenario)
 
     def reset(self, pose: BoltPose) -> PlantOutputs:
         episode = dict(zip(("theta_xz0_deg", "theta_yz0_deg", "s_x0_mm", "s_y0_mm"), pose,
                            strict=True))
         bolt = dict(self._bolt_params, **self.bolt.fmu_parameters(episode))
-        self.sim.initialize({"servo": self._servo_params, "bolt": bolt})
+        params = {"servo": self._servo_params, "bolt": bolt}
+        if self.controller is not None:
+            params["controller"] = self.controller.fmu_parameters(self._controller_params)
+        self.sim.initialize(params)
         return self._outputs()
+
+    def step_controlled(self, measured_pose: tuple[float, float, float, float]
+                        ) -> PlantOutputs:
+        """One environment step with the controller FMU in the loop: it gets the measured
+        pose (theta_xz, theta_yz, s_x, s_y; deg, mm) and sets the servo's setpoints."""
+        if self.controller is None:
+            raise ValueError("FmuPlant.step_controlled: this plant has no controller FMU")
+        inputs = self.controller.inputs
+        self.sim.set_inputs("controller", {
+            inputs[name].variable: inputs[name].scale * float(v)
+            for name, v in zip(("theta_xz_deg", "theta_yz_deg", "s_x_mm", "s_y_mm"),
+                               measured_pose, strict=True)})
+        self.sim.advance(self.n)
+        return self._outputs()
+
+    def controller_setpoint(self) -> tuple[float, float]:
+        """The shaft setpoint (mm) the controller FMU sends now."""
+        if self.controller is None:
+            raise ValueError("FmuPlant.controller_setpoint: this plant has no controller FMU")
+        maps = [self.controller.outputs[n] for n in ("x_set_mm", "y_set_mm")]
+        x, y = (m.scale * v for m, v in zip(
+            maps, self.sim.outputs("controller", [m.variable for m in maps]), strict=True))
+        return x, y
 
     def step(self, shaft_set_mm: tuple[float, float]) -> PlantOutputs:
         self.sim.set_inputs("servo", {m.variable: m.scale * v

@@ -1,0 +1,217 @@
+"""bolttwin export: the ONNX actor against torch, the policy FMU (plain C, FMI 2.0 CS) in the
+co-simulation loop against the torch policy, reproducible exports and clear errors."""
+
+from __future__ import annotations
+
+import dataclasses
+import zipfile
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+import torch
+
+from agent import cli
+from agent.export import generated_sources, load_run, onnx_bytes, onnx_io
+from agent.mappo import ALGORITHMS, make_agent
+from agent.policies import load_policy
+from agent.ppo import PPO
+from twin.env import BoltPostureEnv, joint_context
+from twin.kinematics import Pose
+from twin.observation import ObservationLayout
+from twin.scenario import default_scenario_path, load_default_scenario
+
+ort = pytest.importorskip("onnxruntime")
+SCENARIO = default_scenario_path()
+N_OBS = 1000
+
+
+def _observations(layout: ObservationLayout, n: int, seed: int = 0) -> np.ndarray:
+    """Plausible observations: random frames, moves and estimates of the default joint."""
+    rng = np.random.default_rng(seed)
+    ctx = joint_context(load_default_scenario())
+    scales = ctx.pose_scales()
+    rows = []
+    for _ in range(n):
+        frames = [Pose(*(rng.uniform(-1, 1, 4) * scales)) for _ in range(layout.history)]
+        moves = [tuple(rng.uniform(-1, 1, 2) * ctx.max_move_mm) for _ in range(layout.history)]
+        est = Pose(*(rng.uniform(-1, 1, 4) * scales))
+        rows.append(layout.encode(ctx, frames, moves, est, rng.uniform(0.01, 0.2, 4) * scales))
+    return np.stack(rows)
+
+
+def _onnx_outputs(ppo: PPO, data: bytes, obs: np.ndarray) -> list[np.ndarray]:
+    session = ort.InferenceSession(data, providers=["CPUExecutionProvider"])
+    inputs, _ = onnx_io(ppo)
+    advice = ppo._advice(torch.as_tensor(obs))
+    feeds = {"obs": obs, "prior_probs": advice.probs, "prior_mean": advice.mean}
+    return session.run(None, {k: np.asarray(feeds[k]) for k in inputs})
+
+
+def _perturbed(ppo: PPO) -> PPO:
+    """Weights and observation statistics away from their initial values (an initial actor
+    outputs almost zero, which would hide a wrong scaling)."""
+    gen = torch.Generator().manual_seed(3)
+    with torch.no_grad():
+        for p in ppo.model.actor.parameters():
+            p.add_(0.1 * torch.randn(p.shape, generator=gen))
+        if ppo.model.obs_norm is not None:
+            ppo.model.obs_norm.update(torch.randn(64, ppo.obs_dim, generator=gen) * 0.5 + 0.2)
+    return ppo
+
+
+@pytest.mark.parametrize("name", ["ppo_shaft", "ppo", "mappo"])
+def test_onnx_gives_the_torch_action_to_1e6(name: str) -> None:
+    algo = ALGORITHMS[name]
+    if name == "ppo_shaft":
+        algo = dataclasses.replace(algo, estimate=False)
+    ppo, _ = make_agent(algo, load_default_scenario(), seed=2)
+    ppo = _perturbed(ppo)
+    obs = _observations(algo.layout, N_OBS)
+    got = _onnx_outputs(ppo, onnx_bytes(ppo, algo), obs)
+    want = ppo.act(obs)
+    if isinstance(want, dict):  # tree: the same path everywhere, magnitudes to 1e-6
+        assert np.array_equal(got[0], want["path"])
+        np.testing.assert_allclose(got[1], want["magnitude"], rtol=0, atol=1e-6)
+        assert len(set(want["path"].tolist())) > 1  # the test sees more than one path
+    else:
+        np.testing.assert_allclose(got[0], want, rtol=0, atol=1e-6)
+        assert np.ptp(want) > 0.1  # actions that differ, not a constant
+
+
+def test_the_exported_onnx_file_is_the_run_and_reproducible(shaft_run: Path,
+                                                            tmp_path: Path) -> None:
+    a, b = tmp_path / "a.onnx", tmp_path / "b.onnx"
+    assert cli.main(["export", str(shaft_run), "--onnx", str(a)]) == 0
+    assert cli.main(["export", str(shaft_run), "--onnx", str(b)]) == 0
+    assert a.read_bytes() == b.read_bytes()
+    ppo, algo = load_run(shaft_run)
+    obs = _observations(algo.layout, N_OBS, seed=1)
+    got = _onnx_outputs(ppo, a.read_bytes(), obs)[0]
+    np.testing.assert_allclose(got, ppo.act(obs), rtol=0, atol=1e-6)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["a.onnx", "b.onnx"]  # no temp files
+
+
+def test_policy_fmu_is_valid_and_carries_its_generated_sources(shaft_run: Path,
+                                                               policy_fmu: Path) -> None:
+    from fmpy.validation import validate_fmu
+
+    assert validate_fmu(str(policy_fmu)) == []
+    ppo, algo = load_run(shaft_run)
+    again = generated_sources(*load_run(shaft_run))
+    assert generated_sources(ppo, algo) == again  # byte-identical C sources
+    with zipfile.ZipFile(policy_fmu) as zf:
+        names = set(zf.namelist())
+        assert {"modelDescription.xml", "binaries/linux64/BoltPolicy.so",
+                "sources/policy_fmu.c", "sources/policy_model.h",
+                "sources/CMakeLists.txt"} <= names
+        for name in ("policy_fmu.c", "policy_model.h", "CMakeLists.txt"):
+            assert zf.read(f"sources/{name}") == again[name]
+        assert zf.read("modelDescription.xml") == again["modelDescription.xml"]
+
+
+def _play(env: BoltPostureEnv, policy: object | None, seed: int) -> list[tuple[float, ...]]:
+    obs, info = env.reset(seed=seed)
+    rows, done = [], False
+    while not done:
+        action = policy.act(obs) if policy is not None else None  # type: ignore[attr-defined]
+        obs, _, terminated, truncated, info = env.step(action)
+        rows.append((*info["pose"], *info["shaft_set_mm"], *info["move_mm"], terminated,
+                     truncated))
+        done = terminated or truncated
+    return rows
+
+
+def test_policy_fmu_in_the_loop_plays_the_torch_episodes(shaft_run: Path,
+                                                         policy_fmu: Path) -> None:
+    torch_policy = load_policy(str(shaft_run))
+    layout = torch_policy.layout
+    plain = BoltPostureEnv(str(SCENARIO), "shaft", history=layout.history, estimate=False)
+    looped = BoltPostureEnv(str(SCENARIO), "shaft", history=layout.history, estimate=False,
+                            controller=str(policy_fmu))
+    try:
+        for seed in (0, 7):
+            want, got = _play(plain, torch_policy, seed), _play(looped, None, seed)
+            assert len(want) == len(got)
+            np.testing.assert_allclose(np.array(got, float), np.array(want, float),
+                                       rtol=0, atol=1e-5)
+            assert np.abs(np.array(want)[:, 6:8]).max() > 0.01  # the policy did move
+    finally:
+        plain.close()
+        looped.close()
+
+
+def test_evaluate_with_the_policy_fmu_gives_the_torch_results(
+        shaft_run: Path, policy_fmu: Path, tmp_path: Path) -> None:
+    mapping = tmp_path / "controller.yaml"  # a controller swapped in by a mapping file
+    mapping.write_text(
+        f"role: controller\nfmu: {policy_fmu}\n"
+        "inputs:\n" + "".join(f"  {n}: {{variable: {n}}}\n" for n in (
+            "theta_xz_deg", "theta_yz_deg", "s_x_mm", "s_y_mm"))
+        + "outputs:\n  x_set_mm: {variable: x_set_mm}\n  y_set_mm: {variable: y_set_mm}\n"
+        "episode_parameters:\n  sample_period_s: {variable: sample_period_s}\n")
+    out = tmp_path / "eval"
+    assert cli.main(["evaluate", "--policy", str(shaft_run), str(policy_fmu), str(mapping),
+                     "--scenarios", str(SCENARIO), "--episodes", "2", "--out", str(out),
+                     "--no-progress"]) == 0
+    results = pd.read_parquet(out / "results.parquet")
+    columns = [c for c in results.columns if c.startswith("final_")] + ["steps"]
+    by_policy = {k: g.sort_values("episode")[columns].to_numpy(float)
+                 for k, g in results.groupby("policy")}
+    assert len(by_policy) == 3
+    reference = by_policy.pop(shaft_run.name)
+    for key, values in by_policy.items():
+        np.testing.assert_allclose(values, reference, rtol=0, atol=1e-5, err_msg=key)
+
+
+# --------------------------------------------------------------------------- bad input
+def _error(argv: list[str], capsys: pytest.CaptureFixture[str]) -> str:
+    assert cli.main(argv) == 2
+    return capsys.readouterr().err
+
+
+def _run_with(shaft_run: Path, tmp_path: Path, **algo: object) -> Path:
+    """A copy of the run whose model.pt records other algorithm settings."""
+    run = tmp_path / "other-run"
+    run.mkdir()
+    (run / "config.json").write_bytes((shaft_run / "config.json").read_bytes())
+    data = torch.load(shaft_run / "model.pt", weights_only=True)
+    data["algo"] = {**data["algo"], **algo}
+    torch.save(data, run / "model.pt")
+    return run
+
+
+@pytest.mark.parametrize(("change", "blocker"), [
+    ({"action_type": "flat"}, "action type 'flat'"),
+    ({"estimate": True}, "pose estimate"),
+])
+def test_fmu_export_of_a_run_it_cannot_express_names_what_blocks_it(
+        shaft_run: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str],
+        change: dict[str, object], blocker: str) -> None:
+    run = _run_with(shaft_run, tmp_path, **change)
+    for flag in ("--fmu", "--ssp"):
+        out = tmp_path / f"out.{flag[2:]}"
+        err = _error(["export", str(run), flag, str(out)], capsys)
+        assert str(run) in err and blocker in err and "Traceback" not in err
+        assert not out.exists()
+
+
+def test_export_errors_name_the_file_and_leave_nothing(
+        shaft_run: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    empty = tmp_path / "empty-run"
+    empty.mkdir()
+    err = _error(["export", str(empty), "--onnx", str(tmp_path / "x.onnx")], capsys)
+    assert str(empty) in err and "model.pt" in err
+    folder = tmp_path / "a-folder.onnx"
+    folder.mkdir()
+    err = _error(["export", str(shaft_run), "--onnx", str(folder)], capsys)
+    assert str(folder) in err and "is a folder" in err
+    blocked = tmp_path / "a-file"
+    blocked.write_text("")
+    for target in (blocked / "x.fmu", Path("/proc/bolttwin-export.onnx")):
+        err = _error(["export", str(shaft_run), "--fmu" if target.suffix == ".fmu"
+                      else "--onnx", str(target)], capsys)
+        assert str(target) in err
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["a-file", "a-folder.onnx",
+                                                          "empty-run"]
