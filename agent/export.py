@@ -65,6 +65,9 @@ class ExportError(ValueError):
 # --------------------------------------------------------------------------- the run
 def load_run(run_dir: Path) -> tuple[PPO, AlgoConfig]:
     """The trained agent of a run folder; ``ExportError`` naming the folder or file."""
+    if not run_dir.is_dir():
+        raise ExportError(f"{run_dir}: no such run folder; expected a training run folder "
+                          "holding model.pt and config.json (bolttwin train --run-dir)")
     try:
         check_run_folder(run_dir, str(run_dir))
     except PolicyError as err:
@@ -173,7 +176,10 @@ def _example_inputs(ppo: PPO) -> tuple[Tensor, ...]:
 
 def onnx_bytes(ppo: PPO, algo: AlgoConfig) -> bytes:
     """The ONNX model of the run's deterministic actor (byte-identical for the same run)."""
-    import onnx
+    try:
+        import onnx
+    except ImportError:
+        raise ExportError("--onnx needs the onnx package: pip install -e '.[deploy]'") from None
 
     actor = DeterministicActor(ppo).eval()
     inputs, outputs = onnx_io(ppo)

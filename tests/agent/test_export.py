@@ -199,6 +199,9 @@ def test_fmu_export_of_a_run_it_cannot_express_names_what_blocks_it(
 
 def test_export_errors_name_the_file_and_leave_nothing(
         shaft_run: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    missing = tmp_path / "no-such-run"
+    err = _error(["export", str(missing), "--fmu", str(tmp_path / "x.fmu")], capsys)
+    assert f"{missing}: no such run folder" in err
     empty = tmp_path / "empty-run"
     empty.mkdir()
     err = _error(["export", str(empty), "--onnx", str(tmp_path / "x.onnx")], capsys)

@@ -106,3 +106,37 @@ def test_inspect_fmu_cli(fmu_dir: Path, capsys: pytest.CaptureFixture[str],
     bad = write(tmp_path, GOOD.replace("variable: x_mm,", "variable: nope,"))
     assert cli(["inspect-fmu", str(fmu), "--mapping", str(bad)]) == 2
     assert "no such variable" in capsys.readouterr().err
+
+
+CONTROLLER = """role: controller
+fmu: controller.fmu
+inputs:
+  theta_xz_deg: {variable: pose.a}
+  theta_yz_deg: {variable: pose.b}
+  s_x_mm: {variable: pose.x, scale: 0.001}
+  s_y_mm: {variable: pose.y, scale: 0.001}
+outputs:
+  x_set_mm: {variable: cmd.x, scale: 1000.0}
+  y_set_mm: {variable: cmd.y, scale: 1000.0}
+"""
+
+
+def test_controller_mapping_needs_no_episode_parameters(tmp_path: Path) -> None:
+    binding = load_mapping(write(tmp_path, CONTROLLER))
+    assert binding.role == "controller" and binding.episode_parameters == {}
+    # the context the twin offers a controller is passed on only where it is mapped
+    assert binding.fmu_parameters({"clearance_mm": 0.5, "sample_period_s": 0.05}) == {}
+
+
+def test_controller_mapping_needs_the_setpoints(tmp_path: Path) -> None:
+    path = write(tmp_path, CONTROLLER.replace("  y_set_mm: {variable: cmd.y, scale: 1000.0}\n",
+                                              ""))
+    with pytest.raises(MappingError, match=r"outputs = \['x_set_mm'\]: the controller role "
+                                           r"needs 'y_set_mm' mapped"):
+        load_mapping(path)
+
+
+def test_a_controller_has_no_default_fmu(tmp_path: Path) -> None:
+    with pytest.raises(MappingError, match=r"plant\.controller_fmu = 'default': expected a "
+                                           r"\.fmu file or a \.yaml mapping file"):
+        resolve_binding("controller", "default", tmp_path, tmp_path)
