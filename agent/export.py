@@ -29,6 +29,7 @@ import os
 import shutil
 import tempfile
 import uuid
+import warnings
 from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
@@ -184,7 +185,11 @@ def onnx_bytes(ppo: PPO, algo: AlgoConfig) -> bytes:
     actor = DeterministicActor(ppo).eval()
     inputs, outputs = onnx_io(ppo)
     buffer = io.BytesIO()
-    with torch.no_grad():
+    # the trace's only Python bools are shape checks (constant for every batch size), and
+    # the TorchScript exporter announces its own deprecation: neither concerns the user
+    with torch.no_grad(), warnings.catch_warnings():
+        warnings.simplefilter("ignore", torch.jit.TracerWarning)
+        warnings.simplefilter("ignore", DeprecationWarning)
         torch.onnx.export(actor, _example_inputs(ppo), buffer, input_names=inputs,
                           output_names=outputs, opset_version=ONNX_OPSET, dynamo=False,
                           dynamic_axes={n: {0: "batch"} for n in (*inputs, *outputs)})

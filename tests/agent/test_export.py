@@ -163,6 +163,9 @@ def test_evaluate_with_the_policy_fmu_gives_the_torch_results(
     reference = by_policy.pop(shaft_run.name)
     for key, values in by_policy.items():
         np.testing.assert_allclose(values, reference, rtol=0, atol=1e-5, err_msg=key)
+    assert cli.main(["report", str(out)]) == 0  # the report names each artefact
+    html = (out / "report" / "report.html").read_text()
+    assert f"controller:{policy_fmu.resolve()}:" in html and str(mapping) in html
 
 
 # --------------------------------------------------------------------------- bad input
