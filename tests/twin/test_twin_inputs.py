@@ -243,7 +243,7 @@ def test_check_scenario_checks_the_plant(tmp_path: Path, fmu_dir: Path,
                                          r"number"),
     ("kp_per_s: 200.0", "kp_per_s: '200'", r"parameters\.kp_per_s = '200': expected a valid "
                                            r"number"),
-    ("role: servo", "role: 7", r"role = 7: expected 'servo' or 'bolt'"),
+    ("role: servo", "role: 7", r"role = 7: expected 'servo', 'bolt' or 'controller'"),
     ("inputs:", "inpts:", r"inpts = .*unknown field; expected one of: role, fmu"),
 ])
 def test_mapping_values_are_not_coerced(tmp_path: Path, fmu_dir: Path, old: str, new: str,
