@@ -13,7 +13,7 @@ import pytest
 import torch
 
 from agent import cli
-from agent.export import generated_sources, load_run, onnx_bytes, onnx_io
+from agent.export import FMU_INPUTS, generated_sources, load_run, onnx_bytes, onnx_io
 from agent.mappo import ALGORITHMS, make_agent
 from agent.policies import load_policy
 from agent.ppo import PPO
@@ -221,3 +221,56 @@ def test_export_errors_name_the_file_and_leave_nothing(
         assert str(target) in err
     assert sorted(p.name for p in tmp_path.iterdir()) == ["a-file", "a-folder.onnx",
                                                           "empty-run"]
+
+
+def _slave(fmu: Path, **params: float) -> tuple[object, dict[str, int]]:
+    from fmpy import extract, read_model_description
+    from fmpy.fmi2 import FMU2Slave
+
+    md = read_model_description(str(fmu))
+    slave = FMU2Slave(guid=md.guid, unzipDirectory=extract(str(fmu)),
+                      modelIdentifier=md.coSimulation.modelIdentifier, instanceName="t")
+    vrs = {v.name: v.valueReference for v in md.modelVariables}
+    slave.instantiate()
+    slave.setupExperiment(startTime=0.0)
+    for name, value in params.items():
+        slave.setReal([vrs[name]], [value])
+    slave.enterInitializationMode()
+    return slave, vrs
+
+
+def test_policy_fmu_rejects_bad_parameters_and_inputs(policy_fmu: Path) -> None:
+    from fmpy.fmi1 import FMICallException  # FMPy raises it for FMI 2.0 calls too
+
+    slave, _ = _slave(policy_fmu, clearance_mm=-1.0)
+    with pytest.raises(FMICallException):  # clearance must be > 0
+        slave.exitInitializationMode()
+    slave.freeInstance()
+    slave, vrs = _slave(policy_fmu)
+    slave.exitInitializationMode()
+    slave.setReal([vrs["theta_xz_deg"]], [float("nan")])
+    with pytest.raises(FMICallException):
+        slave.doStep(currentCommunicationPoint=0.0, communicationStepSize=0.01)
+    slave.freeInstance()
+
+
+def test_policy_fmu_state_restores_its_history(policy_fmu: Path) -> None:
+    slave, vrs = _slave(policy_fmu, sample_period_s=0.0)
+    slave.exitInitializationMode()
+    pose, out = [vrs[n] for n in FMU_INPUTS], [vrs["x_set_mm"], vrs["y_set_mm"]]
+
+    def run(k0: int, n: int) -> list[list[float]]:
+        rows = []
+        for k in range(k0, k0 + n):
+            slave.setReal(pose, [0.3 - 0.01 * k, -0.2, 0.1, 0.05 * k])
+            slave.doStep(currentCommunicationPoint=0.01 * k, communicationStepSize=0.01)
+            rows.append(slave.getReal(out))
+        return rows
+
+    run(0, 3)
+    state = slave.getFMUstate()
+    first = run(3, 4)
+    slave.setFMUstate(state)
+    assert run(3, 4) == first  # setpoint and frame/move history came back with the state
+    slave.freeFMUstate(state)
+    slave.freeInstance()
