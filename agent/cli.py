@@ -1,20 +1,20 @@
-"""The ``bolttwin`` command line, and ``bolttwin train``: train an algorithm of
-``agent.mappo`` on a scenario.
+"""The full ``bolttwin`` command line (the twin's commands from ``twin.cli`` plus train,
+evaluate and report), and ``bolttwin train``: train an algorithm of ``agent.mappo``.
 
     bolttwin train --scenario FILE [FILE ...] --algo NAME [--steps N] [--seed S]
                    [--envs N] [--run-dir DIR] [--resume] [--plant fmu|inprocess]
-                   [--history K] [--no-estimate] [--eval-every N] [--eval-episodes N]
-                   [--no-progress] [--ray [ADDRESS]] [--envs-per-worker K]
+                   [--history K] [--no-estimate] [--acceptance true_state|measured]
+                   [--eval-every N] [--eval-episodes N] [--no-progress]
+                   [--allow-outside-tables] [--ray [ADDRESS]] [--envs-per-worker K]
 
 Several scenario files (or a quoted glob such as ``'scenarios/*.yaml'``) train one policy
 for all of them: each episode draws one.
-                   [--allow-outside-tables]
 
-Hooked into ``twin/cli.py`` by ``add_train_parser(sub)``; also runs on its own as
-``python -m agent.cli train ...``. Bad input raises ``ValueError`` (a scenario problem a
-``ScenarioError``), which ``twin.cli.main`` prints as one line with exit status 2.
-Importing this module does not import torch (``train`` is imported when the command
-runs), so the hook costs the other sub-commands nothing.
+``build_parser`` extends ``twin.cli``'s parser (``twin`` never imports ``agent``) and
+``main`` is ``twin.cli.main`` with that parser: bad input raises ``ValueError`` (a scenario
+problem a ``ScenarioError``), printed as one line with exit status 2. Importing this module
+does not import torch (``train`` is imported when the command runs), so the other
+sub-commands pay nothing for it.
 """
 
 from __future__ import annotations
@@ -27,14 +27,12 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from twin.fmu import FMUError
-
 if TYPE_CHECKING:
     from agent.train import TrainResult
 
 #: Names of ``agent.mappo.ALGORITHMS`` for the help text (``train`` checks the name).
 ALGO_NAMES = ("ppo, ppo_tree, ppo_adaptive, mappo_paper, mappo, mappo_noprior, mappo_product, "
-              "mappo_noresidual, mappo_residual_only")
+              "mappo_noresidual, mappo_residual_only, ppo_shaft")
 
 #: Evaluation rows shown in the summary (evenly spaced, first and last included).
 SUMMARY_ROWS = 6
@@ -140,34 +138,69 @@ def summary_lines(result: TrainResult) -> list[str]:
     return lines
 
 
-def build_parser() -> argparse.ArgumentParser:
-    """The full ``bolttwin`` command: the twin's commands plus train / evaluate / report.
+def add_export_parser(subparsers: Any) -> argparse.ArgumentParser:
+    """Add the ``export`` sub-command (``agent.export``)."""
+    p = subparsers.add_parser(
+        "export", help="export a trained run: ONNX actor, policy FMU or closed loop as SSP",
+        description="Export the deterministic policy of a training run folder.")
+    p.add_argument("run_dir", type=Path, metavar="RUN_DIR", help="training run folder")
+    what = p.add_mutually_exclusive_group(required=True)
+    what.add_argument("--onnx", type=Path, metavar="OUT.onnx", help="the actor as ONNX")
+    what.add_argument("--fmu", type=Path, metavar="OUT.fmu",
+                      help="a policy FMU (FMI 2.0 CS, plain C; shaft runs without estimate)")
+    what.add_argument("--ssp", type=Path, metavar="OUT.ssp",
+                      help="the closed loop policy -> servo -> bolt as SSP 1.0")
+    p.add_argument("--scenario", default=None,
+                   help="--ssp: scenario whose parameters the loop gets (default: the default)")
+    p.add_argument("--pose", type=float, nargs=4, default=None,
+                   metavar=("THETA_XZ", "THETA_YZ", "S_X", "S_Y"),
+                   help="--ssp: initial bolt pose (deg, deg, mm, mm; default: the "
+                        "scenario's episode of --seed)")
+    p.add_argument("--seed", type=int, default=0, help="--ssp: episode seed of the pose")
+    p.set_defaults(func=cmd_export)
+    return p
 
-    It lives here, not in ``twin.cli``, because ``twin`` never imports ``agent``.
-    """
+
+def cmd_export(args: argparse.Namespace) -> int:
+    """Run ``export`` and print what was written."""
+    from agent import export
+
+    if args.onnx is not None:
+        out = export.export_onnx(args.run_dir, args.onnx)
+    elif args.fmu is not None:
+        out = export.export_fmu(args.run_dir, args.fmu)
+    else:
+        from agent.ssp import export_ssp
+
+        out = export_ssp(args.run_dir, args.ssp, args.scenario, args.pose, args.seed)
+    print(f"wrote {out}")
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The full ``bolttwin`` command: the twin's commands plus train / evaluate / report
+    (added here, not in ``twin.cli``, because ``twin`` never imports ``agent``)."""
+    from twin.cli import build_parser as twin_parser
+
+    return twin_parser(extend=_add_agent_commands)
+
+
+def _add_agent_commands(sub: Any) -> None:
     from agent.evaluate import add_evaluate_parser
     from agent.report import add_report_parser
     from twin.cli import add_table_flag
-    from twin.cli import build_parser as twin_parser
 
-    parser = twin_parser()
-    sub = next(a for a in parser._actions if isinstance(a, argparse._SubParsersAction))
     add_table_flag(add_train_parser(sub))
     add_table_flag(add_evaluate_parser(sub))
     add_report_parser(sub)
-    return parser
+    add_export_parser(sub)
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    from twin.cli import apply_table_flag
+    """``bolttwin``: the twin's one ``main`` with the full parser."""
+    from twin.cli import main as run
 
-    args = build_parser().parse_args(argv)
-    apply_table_flag(args)
-    try:
-        return int(args.func(args))
-    except (ValueError, FMUError, OSError) as err:  # ScenarioError too; OSError: last resort
-        print(f"error: {err}", file=sys.stderr)
-        return 2
+    return run(argv, build_parser())
 
 
 if __name__ == "__main__":

@@ -65,6 +65,7 @@ from agent.policies import (
     load_policy,
     policy_fingerprint,
 )
+from agent.runfiles import atomic_write
 from twin.geometry import POSE_FIELDS
 from twin.ray_vector import RayConnectError, connect_ray, disconnect_ray, import_ray
 from twin.scenario import Scenario, ScenarioError, load_scenario
@@ -156,7 +157,9 @@ def _env(task: EvalTask, policy: Policy) -> Any:
     """One env per (scenario, acceptance, action type, layout, plant) per process, reused
     across tasks."""
     layout = policy.layout
-    key = (task.scenario_file, task.acceptance, policy.action_type, layout, task.plant)
+    controller = getattr(policy, "controller", None)  # a controller FMU runs in the loop
+    key = (task.scenario_file, task.acceptance, policy.action_type, layout, task.plant,
+           controller)
     if key not in _ENVS:
         from twin.env import BoltPostureEnv
 
@@ -165,7 +168,8 @@ def _env(task: EvalTask, policy: Policy) -> Any:
         _ENVS[key] = BoltPostureEnv(_scenario(task.scenario_file, task.acceptance),
                                     action_type=policy.action_type,  # type: ignore[arg-type]
                                     plant=task.plant,  # type: ignore[arg-type]
-                                    history=layout.history, estimate=layout.estimate)
+                                    history=layout.history, estimate=layout.estimate,
+                                    controller=controller)
     return _ENVS[key]
 
 
@@ -463,7 +467,7 @@ def check_out_dir(out: Path, manifest: dict[str, Any]) -> None:
                                    for section in ("policies", "scenarios")}}
     try:
         (out / PARTS).mkdir(parents=True, exist_ok=True)
-        _write_atomic(path, lambda tmp: tmp.write_text(json.dumps(manifest, indent=2) + "\n",
+        atomic_write(path, lambda tmp: tmp.write_text(json.dumps(manifest, indent=2) + "\n",
                                                        encoding="utf-8"))
     except OSError as err:  # a parent that is a file, evaluation.json a folder, no rights
         raise EvaluateError(f"--out {out}: cannot write {err.filename or path} "
@@ -488,12 +492,6 @@ def _discard_unused_out(out: Path, existed: bool, had_manifest: bool) -> None:
         pass
 
 
-def _write_atomic(path: Path, write: Callable[[Path], Any]) -> None:
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    write(tmp)
-    os.replace(tmp, path)
-
-
 def part_paths(out: Path, task: EvalTask) -> tuple[Path, Path]:
     """The task's (episodes, trajectories) part files; the first is written last."""
     folder = out / PARTS
@@ -506,8 +504,8 @@ def is_done(out: Path, task: EvalTask) -> bool:
 
 def write_part(out: Path, result: TaskResult) -> None:
     episodes, trajectories = part_paths(out, result.task)
-    _write_atomic(trajectories, lambda tmp: result.trajectories.to_parquet(tmp, index=False))
-    _write_atomic(episodes, lambda tmp: result.episodes.to_parquet(tmp, index=False))
+    atomic_write(trajectories, lambda tmp: result.trajectories.to_parquet(tmp, index=False))
+    atomic_write(episodes, lambda tmp: result.episodes.to_parquet(tmp, index=False))
 
 
 def merge_parts(out: Path, tasks: Sequence[EvalTask]) -> pd.DataFrame:
@@ -516,9 +514,9 @@ def merge_parts(out: Path, tasks: Sequence[EvalTask]) -> pd.DataFrame:
     results = pd.concat([pd.read_parquet(p) for p, _ in paths], ignore_index=True)
     results["table_row"] = results["table_row"].astype("Int64")
     trajectories = pd.concat([pd.read_parquet(p) for _, p in paths], ignore_index=True)
-    _write_atomic(out / "results.parquet", lambda tmp: results.to_parquet(tmp, index=False))
-    _write_atomic(out / "results.csv", lambda tmp: results.to_csv(tmp, index=False))
-    _write_atomic(out / "trajectories.parquet",
+    atomic_write(out / "results.parquet", lambda tmp: results.to_parquet(tmp, index=False))
+    atomic_write(out / "results.csv", lambda tmp: results.to_csv(tmp, index=False))
+    atomic_write(out / "trajectories.parquet",
                   lambda tmp: trajectories.to_parquet(tmp, index=False))
     return results
 

@@ -74,8 +74,8 @@ from twin.observation import OBS_BOUND, ObservationLayout
 from twin.rewards import REWARDS
 from twin.scenario import Scenario
 
-AlgoActionType = Literal["tree", "flat"]
-ALGO_ACTION_TYPES: tuple[str, ...] = ("tree", "flat")
+AlgoActionType = Literal["tree", "flat", "shaft"]
+ALGO_ACTION_TYPES: tuple[str, ...] = ("tree", "flat", "shaft")
 PriorSource = Literal["network", "model"]
 PRIOR_SOURCES: tuple[str, ...] = ("network", "model")
 #: Prior training set sizes and epochs of the paper (section 5): 4000 / 1000 / 50.
@@ -98,7 +98,8 @@ class AlgoConfig:
 
     name: str
     action_type: AlgoActionType
-    """``tree`` (four root-to-leaf paths + magnitude) or ``flat`` (the six primitives)."""
+    """``tree`` (four root-to-leaf paths + magnitude), ``flat`` (the six primitives) or
+    ``shaft`` (the raw shaft move: the chain a policy FMU can run, see ``agent.export``)."""
     prior: PriorMode
     """How the prior enters the path choice: ``none``, ``mixture`` or ``product``."""
     reward: str
@@ -181,10 +182,18 @@ class AlgoConfig:
 
 
 def _algo(name: str, action_type: AlgoActionType, prior: PriorMode, reward: str,
-          source: PriorSource = "network", residual: bool = False) -> AlgoConfig:
+          source: PriorSource = "network", residual: bool = False,
+          move_cost: float | None = None) -> AlgoConfig:
     return AlgoConfig(name=name, action_type=action_type, prior=prior, reward=reward,
-                      prior_source=source, residual=residual,
+                      prior_source=source, residual=residual, move_cost=move_cost,
                       ppo=TWIN_RESIDUAL_PPO if residual else TWIN_PPO)
+
+
+#: MAPPO's cost per move. Without it the residual policy, level with the model at first,
+#: drifted after ~30k steps on the default joint into lingering near the goal (held-out
+#: 100 % / 4.1 moves -> 87 % / 8.5 moves at 40k, seed 0); 0.02 and 0.05 kept 95-96 % /
+#: 5.6 moves there (docs/RESULTS.md, "MAPPO's levers").
+MAPPO_MOVE_COST = 0.05
 
 
 #: The algorithms of the experiments. ``ppo``, ``ppo_tree``, ``ppo_adaptive`` and
@@ -196,13 +205,16 @@ ALGORITHMS: dict[str, AlgoConfig] = {a.name: a for a in (
     _algo("ppo_tree", "tree", "mixture", "linear"),
     _algo("ppo_adaptive", "flat", "none", "adaptive"),
     _algo("mappo_paper", "tree", "mixture", "adaptive"),
-    _algo("mappo", "tree", "product", "adaptive", "model", residual=True),
+    _algo("mappo", "tree", "product", "adaptive", "model", residual=True,
+          move_cost=MAPPO_MOVE_COST),
     # ablations: the tree without a prior, the prior network as a product of experts, the
     # model prior on the path only (no warm start), the warm start without the path prior
     _algo("mappo_noprior", "tree", "none", "adaptive"),
     _algo("mappo_product", "tree", "product", "adaptive"),
     _algo("mappo_noresidual", "tree", "product", "adaptive", "model"),
     _algo("mappo_residual_only", "tree", "none", "adaptive", "model", residual=True),
+    # deployable as a plain-C policy FMU (with --no-estimate): raw shaft moves, no prior
+    _algo("ppo_shaft", "shaft", "none", "adaptive"),
 )}
 
 

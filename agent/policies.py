@@ -7,13 +7,17 @@
   [-1, 1]) from an RNG seeded per episode, so an episode is the same on any worker;
 * ``rule``: the paper's prior-knowledge rule per root (``twin.controllers.rule_action``);
 * ``geometric``: the contact-aware controller (``twin.controllers.geometric_action``);
-* anything else: a training run folder (``model.pt`` + ``config.json``) loaded through
-  ``agent.train.load_trained_policy(run_dir)``, imported only when needed.
+* a ``.fmu`` file, or a ``.yaml`` mapping file of role ``controller``: a controller FMU (the
+  policy FMU of ``bolttwin export --fmu``, or a third party's) run *inside* the
+  co-simulation (``ControllerFmuPolicy``): the env passes it each vision frame and it sets
+  the shaft setpoint itself;
+* anything else: a training run folder (``model.pt`` + ``config.json``), the
+  deterministic agent of ``agent.trained.load_trained`` (torch is imported only then).
 
 The evaluator builds each policy's environment with its ``action_type`` and observation
 ``layout``, calls ``reset(seed=..., scenario=...)`` before every episode, then ``act(obs)``
-each step. A missing or corrupt
-run folder is a ``PolicyError`` that names the folder, the file and what was expected.
+each step. A missing or corrupt run folder is a ``PolicyError`` that names the folder, the
+file and what was expected.
 """
 
 from __future__ import annotations
@@ -97,22 +101,47 @@ class ControllerPolicy:
 
 
 class TrainedPolicy:
-    """A policy from ``agent.train.load_trained_policy``; seeds torch per episode."""
+    """The deterministic agent of a training run (``load_trained_policy``); seeds torch per
+    episode, so a sampling prior stays reproducible."""
 
-    def __init__(self, run_dir: Path, inner: Any) -> None:
-        self.run_dir = run_dir
-        self.name = run_dir.name
-        self.action_type = str(inner.action_type)
-        self.layout: ObservationLayout = inner.layout
-        self._inner = inner
+    def __init__(self, run_dir: Path, ppo: Any, action_type: str,
+                 layout: ObservationLayout) -> None:
+        self.run_dir, self.name = run_dir, run_dir.name
+        self.ppo, self.action_type, self.layout = ppo, action_type, layout
 
     def reset(self, *, seed: int, scenario: Scenario) -> None:
-        import torch  # a trained policy is a torch model; a sampling one stays reproducible
+        import torch
 
         torch.manual_seed(seed)
 
     def act(self, obs: np.ndarray) -> Any:
-        return self._inner.act(obs)
+        return self.ppo.act(obs, deterministic=True)
+
+
+class ControllerFmuPolicy:
+    """A controller FMU in the loop: the env is built with ``controller`` and ignores the
+    action, so ``act`` returns a placeholder move."""
+
+    action_type = "shaft"
+    layout = ObservationLayout(estimate=False)
+
+    def __init__(self, path: Path) -> None:
+        if not path.is_file():
+            raise PolicyError(f"--policy = {str(path)!r}: no such file; expected a controller "
+                              "FMU (bolttwin export --fmu) or a controller mapping file")
+        self.controller = str(path.resolve())
+        self.name = path.stem
+
+    def reset(self, *, seed: int, scenario: Scenario) -> None:
+        pass
+
+    def act(self, obs: np.ndarray) -> np.ndarray:
+        return np.zeros(2, dtype=np.float32)
+
+
+def is_controller_spec(spec: str) -> bool:
+    """Whether ``--policy`` names a controller FMU or a controller mapping file."""
+    return Path(spec).suffix in {".fmu", ".yaml", ".yml"}
 
 
 def _check_run_folder(run_dir: Path, spec: str) -> None:
@@ -132,26 +161,25 @@ def _check_run_folder(run_dir: Path, spec: str) -> None:
                           "written by agent.train") from None
 
 
+#: Public name: ``agent.export`` checks a run folder the same way.
+check_run_folder = _check_run_folder
+
+
 def load_trained_policy(run_dir: Path) -> TrainedPolicy:
-    """The trained policy of a run folder via ``agent.train.load_trained_policy``."""
+    """The trained policy of a run folder (``agent.trained.load_trained``); ``PolicyError``
+    naming the folder for a file that does not load."""
+    from agent.trained import load_trained  # lazy: torch
+
     try:
-        from agent.train import load_trained_policy as load  # lazy: torch, the trainer
-    except ImportError as err:
-        raise PolicyError(f"{run_dir}: cannot load trained policies: "
-                          f"agent.train.load_trained_policy is not available ({err})") from None
-    try:
-        inner = load(run_dir)
+        ppo, algo = load_trained(run_dir)
     except Exception as err:  # torch/pickle/our own loader raise many kinds for a bad file
         raise PolicyError(f"{run_dir}: cannot load the trained policy "
                           f"({type(err).__name__}: {err}); expected model.pt and config.json "
                           "as written by agent.train") from None
-    action_type = getattr(inner, "action_type", None)
-    if (action_type not in ACTION_TYPES or not callable(getattr(inner, "act", None))
-            or not isinstance(getattr(inner, "layout", None), ObservationLayout)):
-        raise PolicyError(f"{run_dir}: the loaded policy has action_type = {action_type!r} "
-                          f"and act = {getattr(inner, 'act', None)!r}; expected one of "
-                          f"{ACTION_TYPES} and an act(obs) method")
-    return TrainedPolicy(run_dir, inner)
+    if algo.action_type not in ACTION_TYPES:
+        raise PolicyError(f"{run_dir}: the trained policy has action_type = "
+                          f"{algo.action_type!r}; expected one of {ACTION_TYPES}")
+    return TrainedPolicy(run_dir, ppo, algo.action_type, algo.layout)
 
 
 def load_policy(spec: str) -> Policy:
@@ -160,6 +188,8 @@ def load_policy(spec: str) -> Policy:
         return RandomPolicy()
     if spec in CONTROLLERS:
         return ControllerPolicy(spec)
+    if is_controller_spec(spec):
+        return ControllerFmuPolicy(Path(spec))
     run_dir = Path(spec)
     _check_run_folder(run_dir, spec)
     return load_trained_policy(run_dir)
@@ -169,6 +199,10 @@ def policy_fingerprint(spec: str) -> str:
     """What identifies a policy's behaviour: the name, or a run's ``model.pt`` digest."""
     if spec in BUILTIN_POLICIES:
         return spec
+    if is_controller_spec(spec):  # the artefact itself identifies it
+        path = Path(spec)
+        digest = hashlib.sha256(path.read_bytes()).hexdigest()[:16] if path.is_file() else "?"
+        return f"controller:{path.resolve()}:{digest}"
     model = Path(spec) / "model.pt"
     digest = hashlib.sha256(model.read_bytes()).hexdigest()[:16] if model.is_file() else "?"
     return f"run:{Path(spec).resolve()}:{digest}"
@@ -176,6 +210,7 @@ def policy_fingerprint(spec: str) -> str:
 
 __all__ = [
     "BUILTIN_POLICIES",
+    "ControllerFmuPolicy",
     "ControllerPolicy",
     "Policy",
     "PolicyError",

@@ -16,7 +16,8 @@ import tiny_env
 import torch
 from tiny_env import TinyPostureEnv
 
-from agent.train import WALL_CLOCK_COLUMNS, ReplayRecorder, SeededEpisodes, TrainResult, train
+from agent.replay import ReplayRecorder, SeededEpisodes
+from agent.train import WALL_CLOCK_COLUMNS, TrainResult, train
 from twin.ray_vector import RayVectorEnv
 from twin.vector import ProcessVectorEnv
 
