@@ -22,7 +22,7 @@ $(FMUS): $(STAMP) $(shell find fmus twin -name '*.py' -o -name '*.c' -o -name '*
 fmus: $(FMUS)
 
 RUN_DIR ?= runs/make-run
-TRAIN_STEPS ?= 100000
+TRAIN_STEPS ?= 50000
 LIBRARY := 'scenarios/*.yaml'
 
 # The main job: one scripted episode through the FMU co-simulation, MAPPO trained on the
