@@ -210,6 +210,7 @@ class PPO:
         self.generator = torch.Generator().manual_seed(config.seed)
         self.global_step = 0
         self.num_updates = 0
+        self.last_collect_s = self.last_update_s = 0.0
         self._next_obs: np.ndarray | None = None
         self._ep_return = np.zeros(config.num_envs)
         self._ep_length = np.zeros(config.num_envs, dtype=np.int64)
@@ -418,25 +419,35 @@ class PPO:
         for group in self.optimizer.param_groups:
             group["lr"] = lr_at(self.config, self.global_step)
 
+    def iteration(self, envs: gym.vector.VectorEnv, buffer: RolloutBuffer
+                  ) -> dict[str, float]:
+        """One rollout and one update at this step's learning rate (``anneal_lr``): the one
+        training iteration, used by ``train`` and by ``agent.train``. Its metrics add
+        ``rollout/sps`` (env steps per second of the whole iteration); ``last_collect_s`` /
+        ``last_update_s`` hold its two parts' wall times."""
+        start = time.perf_counter()
+        if self.config.anneal_lr:
+            self._anneal_lr()
+        metrics = self.collect(envs, buffer)
+        mid = time.perf_counter()
+        metrics.update(self.update(buffer))
+        end = time.perf_counter()
+        self.last_collect_s, self.last_update_s = mid - start, end - mid
+        metrics["rollout/sps"] = buffer.num_steps * buffer.num_envs / (end - start)
+        return metrics
+
     def train(self, envs: gym.vector.VectorEnv, total_steps: int | None = None,
               callback: Callback | None = None) -> list[dict[str, float]]:
-        """Collect and update until ``global_step >= total_steps`` (default the config's).
+        """``iteration`` until ``global_step >= total_steps`` (default the config's).
 
         ``callback(metrics)`` runs after each update; returning ``False`` stops training.
-        Returns the metrics of every update (``rollout/sps`` = env steps per second of the
-        whole iteration, collect and update).
+        Returns the metrics of every update.
         """
         total = self.config.total_steps if total_steps is None else total_steps
         buffer = self.make_buffer()
         history: list[dict[str, float]] = []
         while self.global_step < total:
-            start = time.perf_counter()
-            if self.config.anneal_lr:
-                self._anneal_lr()
-            metrics = self.collect(envs, buffer)
-            metrics.update(self.update(buffer))
-            metrics["rollout/sps"] = buffer.num_steps * buffer.num_envs / (
-                time.perf_counter() - start)
+            metrics = self.iteration(envs, buffer)
             history.append(metrics)
             if callback is not None and callback(metrics) is False:
                 break

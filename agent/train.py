@@ -48,7 +48,7 @@ from tqdm import tqdm
 
 from agent.checkpoint import read_checkpoint
 from agent.mappo import PAPER_PRIOR_SIZES, AlgoConfig, get_algorithm, make_agent
-from agent.ppo import PPO, lr_at
+from agent.ppo import PPO
 from agent.prior import PriorReport, load_prior, save_prior
 from agent.replay import ReplayRecorder, SeededEpisodes, episode_seed
 from agent.runfiles import atomic_write, git_revision, write_metrics_csv, write_text
@@ -551,26 +551,19 @@ def _loop(run: _Run, ppo: PPO, envs: ReplayRecorder, eval_env: gym.Env[Any, Any]
 
 def _iteration(run: _Run, ppo: PPO, envs: ReplayRecorder, buffer: Any,
                alpha_start: float) -> dict[str, float]:
-    """One collect + update, with the learning rate and prior weight of this step."""
-    cfg, step = ppo.config, ppo.global_step
-    if cfg.anneal_lr:
-        for group in ppo.optimizer.param_groups:
-            group["lr"] = lr_at(cfg, step)
-    ppo.prior_alpha = run.algo.alpha_at(alpha_start, step, cfg.total_steps)  # between rollouts
+    """``PPO.iteration`` with this step's prior weight, and its time split: the agent's
+    share is the rollout's time outside env steps plus the update."""
+    ppo.prior_alpha = run.algo.alpha_at(alpha_start, ppo.global_step,
+                                        ppo.config.total_steps)  # between rollouts
     env_before = envs.env_s
-    t0 = time.perf_counter()
-    metrics = ppo.collect(envs, buffer)
-    t1 = time.perf_counter()
-    metrics.update(ppo.update(buffer))
-    t2 = time.perf_counter()
+    metrics = ppo.iteration(envs, buffer)
     env_s = envs.env_s - env_before
-    agent_s = (t1 - t0 - env_s) + (t2 - t1)
+    agent_s = (ppo.last_collect_s - env_s) + ppo.last_update_s
     run.timing["env_s"] += env_s
     run.timing["agent_s"] += agent_s
     metrics.update({"rollout/prior_alpha": float(ppo.prior_alpha),
-                    "rollout/sps": buffer.num_steps * buffer.num_envs / (t2 - t0),
                     "rollout/env_s": env_s, "rollout/agent_s": agent_s,
-                    "rollout/agent_share": agent_s / (t2 - t0)})
+                    "rollout/agent_share": agent_s / (ppo.last_collect_s + ppo.last_update_s)})
     return metrics
 
 
