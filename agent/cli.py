@@ -41,7 +41,8 @@ SUMMARY_ROWS = 6
 def add_train_parser(subparsers: Any) -> argparse.ArgumentParser:
     """Add the ``train`` sub-command to an ``argparse`` sub-parsers object."""
     p = subparsers.add_parser("train", help="train an agent (MAPPO or a baseline) on the twin",
-                              description=__doc__.split("\n")[0])
+                              description="Train an algorithm of agent.mappo on one or "
+                              "several scenario files; resumable, with held-out evaluations.")
     p.add_argument("--scenario", nargs="+", required=True,
                    help="scenario YAML file(s) or a quoted glob: one policy for all")
     p.add_argument("--algo", required=True, help=f"algorithm: {ALGO_NAMES}")

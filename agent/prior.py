@@ -39,7 +39,7 @@ from torch.nn import functional as F
 
 from agent.checkpoint import read_checkpoint
 from agent.ppo import Advice
-from agent.runfiles import atomic_write
+from agent.runfiles import save_torch
 from twin.actions import TREE_ACTIONS
 from twin.controllers import geometric_batch, rule_action
 from twin.env import joint_context
@@ -337,7 +337,7 @@ def save_prior(path: str | Path, net: PriorNet, report: PriorReport) -> None:
     data = {"format": CHECKPOINT_FORMAT, "version": CHECKPOINT_VERSION,
             "config": {"hidden": net.hidden, "n_features": N_FEATURES, "n_paths": N_PATHS},
             "state_dict": net.state_dict(), "report": dataclasses.asdict(report)}
-    atomic_write(Path(path), lambda tmp: torch.save(data, tmp))
+    save_torch(Path(path), data)
 
 
 def load_prior(path: str | Path) -> tuple[PriorNet, PriorReport]:

@@ -32,6 +32,19 @@ def atomic_write(path: Path, write: Callable[[Path], Any]) -> None:
         raise
 
 
+def save_torch(path: Path, data: Any) -> None:
+    """``atomic_write`` of ``torch.save(data)``, through a file object: given a path, torch
+    names the archive's records after the file, so the temporary name would end up in the
+    bytes and two saves of the same data would differ."""
+    import torch  # lazy: this module serves torch-free commands too
+
+    def write(tmp: Path) -> None:
+        with open(tmp, "wb") as f:
+            torch.save(data, f)
+
+    atomic_write(path, write)
+
+
 def write_text(path: Path, text: str) -> None:
     """``atomic_write`` of UTF-8 text."""
     atomic_write(path, lambda tmp: tmp.write_bytes(text.encode("utf-8")))
@@ -69,5 +82,5 @@ def read_metrics_csv(path: Path) -> list[dict[str, float]]:
         return [{k: float(v) for k, v in row.items() if v != ""} for row in csv.DictReader(f)]
 
 
-__all__ = ["atomic_write", "git_revision", "read_metrics_csv", "write_metrics_csv",
-           "write_text"]
+__all__ = ["atomic_write", "git_revision", "read_metrics_csv", "save_torch",
+           "write_metrics_csv", "write_text"]

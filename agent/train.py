@@ -51,7 +51,7 @@ from agent.mappo import PAPER_PRIOR_SIZES, AlgoConfig, get_algorithm, make_agent
 from agent.ppo import PPO
 from agent.prior import PriorReport, load_prior, save_prior
 from agent.replay import ReplayRecorder, SeededEpisodes, episode_seed
-from agent.runfiles import atomic_write, git_revision, write_metrics_csv, write_text
+from agent.runfiles import git_revision, save_torch, write_metrics_csv, write_text
 from agent.trained import save_model
 from twin.env import BoltPostureEnv, PlantKind
 from twin.ray_vector import RayVectorEnv, check_ray_address, connect_ray, disconnect_ray
@@ -267,7 +267,7 @@ class _Run:
                 "global_step": ppo.global_step, "metrics": self.metrics, "evals": self.evals,
                 "envs": {**_tensors(ppo.rollout_state()), "replay": recorder.states},
                 "timing": dict(self.timing)}
-        atomic_write(self.checkpoint, lambda tmp: torch.save(data, tmp))
+        save_torch(self.checkpoint, data)
 
     def write_config(self, scenario_paths: Sequence[Path], prior: PriorReport | None) -> None:
         config = {"algo": self.algo.to_dict(), **self.settings,
@@ -320,6 +320,8 @@ def train(scenario_path: str | os.PathLike[str] | Sequence[str | os.PathLike[str
                                         if v is not None})
     # The rollout keeps the algorithm's batch (8 envs x 128 steps) whatever the env count,
     # so the update costs the same per env step with 2 envs as with 8.
+    _check_args(total_steps, seed, num_envs, num_steps or 1, eval_every, eval_episodes,
+                stop_after)
     num_steps = max(1, algo.ppo.batch_size // num_envs) if num_steps is None else num_steps
     _check_args(total_steps, seed, num_envs, num_steps, eval_every, eval_episodes, stop_after)
     if isinstance(envs_per_worker, bool) or not isinstance(envs_per_worker, int) \
@@ -428,7 +430,7 @@ def _prepare_run_dir(run: _Run, resume: bool) -> dict[str, Any] | None:
                          "run (new, or empty)")
     if run.checkpoint.exists():
         raise ValueError(f"run dir {str(run.run_dir)!r} already holds checkpoint.pt: pass "
-                         "resume=True (--resume) to continue it, or choose another run dir")
+                         "--resume to continue it, or choose another run folder")
     try:
         run.run_dir.mkdir(parents=True, exist_ok=True)
     except OSError as exc:  # a parent that is a file, no rights

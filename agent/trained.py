@@ -16,14 +16,13 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import torch
 from gymnasium import spaces
 
 from agent.checkpoint import read_checkpoint
 from agent.mappo import AlgoConfig
 from agent.ppo import PPO
 from agent.prior import ModelPrior, load_prior
-from agent.runfiles import atomic_write
+from agent.runfiles import save_torch
 
 MODEL_FORMAT = "bolttwin.model"
 MODEL_VERSION = 2
@@ -39,7 +38,7 @@ def save_model(run_dir: Path, ppo: PPO, algo: AlgoConfig) -> None:
             "spaces": spaces_, "ppo_config": dataclasses.asdict(ppo.config),
             "model": ppo.model.state_dict(), "prior_alpha": ppo.prior_alpha,
             "global_step": ppo.global_step}
-    atomic_write(Path(run_dir) / "model.pt", lambda tmp: torch.save(data, tmp))
+    save_torch(Path(run_dir) / "model.pt", data)
 
 
 def load_trained(run_dir: str | os.PathLike[str]) -> tuple[PPO, AlgoConfig]:

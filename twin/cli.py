@@ -45,6 +45,11 @@ def cmd_demo(args: argparse.Namespace) -> int:
     from twin.controllers import geometric_action, rule_action
     from twin.env import BoltPostureEnv
 
+    for name in ("episodes", "seed"):
+        low = 1 if name == "episodes" else 0
+        if getattr(args, name) < low:
+            raise ValueError(f"demo: --{name} = {getattr(args, name)}: expected an integer "
+                             f">= {low}")
     scenario = load_scenario(args.scenario)
     if args.plant == "fmu":
         from twin.plant import check_plant
@@ -167,7 +172,9 @@ def build_parser(extend: Callable[[Any], None] | None = None) -> argparse.Argume
         prog="bolttwin", description="BoltTwin: co-simulation digital twin of a bolt-tightening "
         "station, and the MAPPO agent that corrects bolt posture")
     sub = parser.add_subparsers(dest="command", required=True)
-    demo = sub.add_parser("demo", help="scripted correction episodes through the twin")
+    demo = sub.add_parser("demo", help="scripted correction episodes through the twin",
+                          description="Scripted correction episodes through the twin: the "
+                          "geometric controller or the paper's rule, every move with --verbose.")
     demo.add_argument("--scenario", default=str(default_scenario_path()), type=Path)
     demo.add_argument("--episodes", type=int, default=3)
     demo.add_argument("--seed", type=int, default=0)

@@ -16,6 +16,7 @@ from __future__ import annotations
 import contextlib
 import logging
 import multiprocessing as mp
+import signal
 from collections.abc import Callable, Sequence
 from multiprocessing.connection import Connection
 from typing import Any
@@ -64,6 +65,9 @@ def parse_reset_seeds(seed: int | Sequence[int | None] | None, num_envs: int
 
 
 def _worker(pipe: Connection, factory: EnvFactory) -> None:
+    # Ctrl-C goes to the whole process group: the parent handles it and closes the workers,
+    # so a worker ignores it rather than dying mid-step with a traceback of its own.
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
     env = factory()
     try:
         while True:

@@ -33,7 +33,26 @@ _FLOAT_12 = re.compile(r"""^[-+]?(?:
 
 
 class YamlLoader(yaml.SafeLoader):
-    """``SafeLoader`` that reads every YAML 1.2 float as a float (``1.0e6``, ``2.e5``...)."""
+    """``SafeLoader`` that reads every YAML 1.2 float as a float (``1.0e6``, ``2.e5``...)
+    and refuses a key given twice in one mapping (YAML forbids it; PyYAML would keep the
+    last value silently, so an edited field would quietly lose to a stale copy)."""
+
+    def construct_mapping(self, node: yaml.MappingNode, deep: bool = False) -> dict:  # type: ignore[override]
+        seen: dict[object, yaml.Mark] = {}
+        for key_node, _ in node.value:
+            if key_node.tag == "tag:yaml.org,2002:merge":  # ``<<: *base`` may be overridden
+                continue
+            key = self.construct_object(key_node, deep=deep)  # type: ignore[no-untyped-call]
+            try:
+                first = seen.get(key)
+            except TypeError:  # an unhashable key: SafeLoader reports it itself
+                continue
+            if first is not None:
+                raise yaml.constructor.ConstructorError(
+                    None, None, f"key {show_value(key)} given twice (first at line "
+                    f"{first.line + 1}); expected each field once", key_node.start_mark)
+            seen[key] = key_node.start_mark
+        return super().construct_mapping(node, deep=deep)
 
 
 # Replace (not add to) the float resolver: the first resolver that matches a scalar wins,

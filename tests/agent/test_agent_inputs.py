@@ -184,3 +184,16 @@ def test_trajectory_steps_do_not_wrap_past_32767() -> None:
     steps = trajectory["step"].to_numpy()
     assert steps.dtype == np.int32 and steps.min() == 0 and steps.max() == 40_000
     assert np.all(np.diff(steps) == 1)
+
+
+@pytest.mark.parametrize(("argv", "message"), [
+    (["train", "--scenario", str(SCENARIO), "--algo", "ppo", "--envs", "0"],
+     "num_envs = 0: expected an integer >= 1"),
+    (["demo", "--seed", "-1"], "--seed = -1: expected an integer >= 0"),
+    (["demo", "--episodes", "-2"], "--episodes = -2: expected an integer >= 1"),
+])
+def test_counts_out_of_range_are_one_line_errors(argv: list[str], message: str,
+                                                 capsys: pytest.CaptureFixture[str]) -> None:
+    assert cli.main(argv) == 2
+    err = capsys.readouterr().err
+    assert message in err and "Traceback" not in err

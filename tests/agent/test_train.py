@@ -169,6 +169,19 @@ def test_resume_gives_the_uninterrupted_result_on_the_tiny_env(
     assert _strip(resumed.evals) == _strip(tiny_run.evals)
 
 
+def test_a_finished_run_resumed_keeps_its_model_byte_for_byte(tmp_path: Path) -> None:
+    """A second ``make run`` resumes the finished run; its model.pt (whose digest names the
+    policy of a resumable evaluation) must not change, nor depend on the file's name."""
+    run_dir = tmp_path / "run"
+    train(SCENARIO, "ppo", 256, run_dir=run_dir, **{**TINY_RUN, "eval_episodes": 0})
+    first = (run_dir / "model.pt").read_bytes()
+    again = train(SCENARIO, "ppo", 256, run_dir=run_dir, resume=True,
+                  **{**TINY_RUN, "eval_episodes": 0})
+    assert again.finished
+    assert (run_dir / "model.pt").read_bytes() == first
+    assert (run_dir / "checkpoint.pt").is_file()
+
+
 def test_resume_gives_the_uninterrupted_result_on_the_twin(tmp_path: Path) -> None:
     # ~15 s: the in-process twin, 2 envs, 2 updates of 2 x 32 steps, MAPPO with its prior
     kw: dict[str, Any] = dict(seed=3, num_envs=2, num_steps=32, eval_every=64,
@@ -301,3 +314,16 @@ def test_cli_ray_without_ray_installed_is_one_error(monkeypatch: pytest.MonkeyPa
     err = capsys.readouterr().err
     assert "Ray is not installed" in err and "bolttwin[ray]" in err, err
     assert not (tmp_path / "run").exists()
+
+
+def test_torch_files_do_not_depend_on_their_names(tmp_path: Path) -> None:
+    """torch names an archive's records after the file it is given; ``save_torch`` writes
+    through a file object, so a file's bytes are its data's alone (the same model saved by
+    another process, under another temporary name, is byte-identical)."""
+    from agent.runfiles import save_torch
+
+    data = {"format": "x", "weights": torch.arange(4.0)}
+    save_torch(tmp_path / "a.pt", data)
+    save_torch(tmp_path / "model.pt", data)
+    assert (tmp_path / "a.pt").read_bytes() == (tmp_path / "model.pt").read_bytes()
+    assert not list(tmp_path.glob(".*.tmp"))

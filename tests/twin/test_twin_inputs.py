@@ -403,3 +403,17 @@ def test_default_scenario_still_samples_its_range() -> None:
     scn = load_default_scenario()
     poses = np.array([scn.sample_initial_pose(np.random.default_rng(s)) for s in range(50)])
     assert np.abs(poses[:, 2:]).max() > 0.3
+
+
+def test_a_field_given_twice_is_an_error_not_the_last_value(tmp_path: Path) -> None:
+    path = tmp_path / "dup.yaml"
+    path.write_text("name: dup\njoint:\n  plate_thickness_mm: 20\n  plate_thickness_mm: 5\n")
+    with pytest.raises(ScenarioError, match=r"dup\.yaml: line 4, column 3: .*key "
+                                            r"'plate_thickness_mm' given twice \(first at "
+                                            r"line 3\)"):
+        load_scenario(path)
+    # anchors and merge keys still work: a merged key is not a repeated one
+    from twin.yamlio import YamlLoader
+
+    text = "base: &b {a: 1, b: 2}\nderived: {<<: *b, b: 3}\n"
+    assert yaml.load(text, Loader=YamlLoader)["derived"] == {"a": 1, "b": 3}
