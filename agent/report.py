@@ -43,6 +43,8 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 import pandas as pd
 
+from agent.runfiles import write_bytes, write_text
+
 if TYPE_CHECKING:  # matplotlib is imported when plotting: `bolttwin --help` stays quick
     from matplotlib.axes import Axes
     from matplotlib.figure import Figure
@@ -514,18 +516,21 @@ def build_html(data: ReportData, images: Sequence[tuple[str, str, str, bytes]]) 
 
 
 def write_report(dirs: Sequence[Path], out: Path | None = None) -> Path:
-    """Write the HTML report (and the PNGs to ``dirs[0]/report/``); returns its path."""
+    """Write the HTML report (default ``dirs[0]/report/report.html``) and its PNGs beside
+    it (the HTML embeds them; the files are for slides); returns the HTML's path. Nothing
+    is written outside the report's folder."""
+    out = Path(out) if out is not None else Path(dirs[0]) / "report" / "report.html"
+    if out.is_dir():
+        raise ReportError(f"--out {out}: is a folder; expected an HTML file path")
     data = load_report_data(dirs)
-    png_dir = Path(dirs[0]) / "report"
+    png_dir = out.parent
     png_dir.mkdir(parents=True, exist_ok=True)
     images = []
     for stem, heading, caption, plot in PLOTS:
         png = render_png(plot(data))
-        (png_dir / f"{stem}.png").write_bytes(png)
+        write_bytes(png_dir / f"{stem}.png", png)
         images.append((stem, heading, caption, png))
-    out = out or png_dir / "report.html"
-    out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(build_html(data, images), encoding="utf-8")
+    write_text(out, build_html(data, images))
     return out
 
 
@@ -537,7 +542,8 @@ def add_report_parser(subparsers: Any) -> argparse.ArgumentParser:
     p.add_argument("dirs", nargs="+", type=Path, metavar="DIR",
                    help="folders written by bolttwin evaluate")
     p.add_argument("--out", type=Path, default=None,
-                   help="HTML file (default: DIR/report/report.html of the first DIR)")
+                   help="HTML file (default: DIR/report/report.html of the first DIR); "
+                   "the plots are written beside it")
     p.set_defaults(func=cmd_report)
     return p
 
@@ -549,7 +555,7 @@ def cmd_report(args: argparse.Namespace) -> int:
     except ReportError as err:
         print(f"error: {err}", file=sys.stderr)
         return 2
-    print(f"wrote {out} (plots also in {Path(args.dirs[0]) / 'report'}/)")
+    print(f"wrote {out} (plots also in {out.parent}/)")
     return 0
 
 

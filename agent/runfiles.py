@@ -45,9 +45,14 @@ def save_torch(path: Path, data: Any) -> None:
     atomic_write(path, write)
 
 
+def write_bytes(path: Path, data: bytes) -> None:
+    """``atomic_write`` of ``data``."""
+    atomic_write(path, lambda tmp: tmp.write_bytes(data))
+
+
 def write_text(path: Path, text: str) -> None:
     """``atomic_write`` of UTF-8 text."""
-    atomic_write(path, lambda tmp: tmp.write_bytes(text.encode("utf-8")))
+    write_bytes(path, text.encode("utf-8"))
 
 
 def git_revision() -> str:
@@ -83,4 +88,4 @@ def read_metrics_csv(path: Path) -> list[dict[str, float]]:
 
 
 __all__ = ["atomic_write", "git_revision", "read_metrics_csv", "save_torch",
-           "write_metrics_csv", "write_text"]
+           "write_bytes", "write_metrics_csv", "write_text"]

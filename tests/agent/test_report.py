@@ -85,6 +85,8 @@ def test_report_is_one_self_contained_html_with_its_pngs(folders: tuple[Path, Pa
 def test_several_folders_compare_policies(folders: tuple[Path, Path], tmp_path: Path,
                                           capsys: pytest.CaptureFixture[str]) -> None:
     out = tmp_path / "compare.html"
+    own = folders[0] / "report"
+    before = {p.name: p.read_bytes() for p in own.glob("*")} if own.is_dir() else {}
     assert main([str(folders[0]), str(folders[1]), "--out", str(out)]) == 0
     assert str(out) in capsys.readouterr().out
     page = out.read_text(encoding="utf-8")
@@ -94,6 +96,18 @@ def test_several_folders_compare_policies(folders: tuple[Path, Path], tmp_path: 
     data = load_report_data(list(folders))
     assert data.labels == ["rule [both]", "random", "rule [rule_again]"]
     assert len(data.results) == 8 + 2
+    # the comparison's plots go beside it; the first folder's own report is left alone
+    assert (tmp_path / f"{PLOTS[0][0]}.png").read_bytes().startswith(PNG_MAGIC)
+    after = {p.name: p.read_bytes() for p in own.glob("*")} if own.is_dir() else {}
+    assert after == before
+
+
+def test_a_report_out_that_is_a_folder_is_one_error(folders: tuple[Path, Path], tmp_path: Path,
+                                                    capsys: pytest.CaptureFixture[str]) -> None:
+    assert main([str(folders[0]), "--out", str(tmp_path)]) == 2
+    err = capsys.readouterr().err
+    assert f"--out {tmp_path}: is a folder; expected an HTML file path" in err
+    assert not list(tmp_path.iterdir())
 
 
 def test_a_folder_without_results_is_one_error(tmp_path: Path,
