@@ -147,8 +147,9 @@ def is_controller_spec(spec: str) -> bool:
 def _check_run_folder(run_dir: Path, spec: str) -> None:
     if not run_dir.is_dir():
         raise PolicyError(f"--policy = {spec!r}: no such run folder; expected "
-                          f"{' or '.join(BUILTIN_POLICIES)} or a training run folder holding "
-                          f"{' and '.join(RUN_FILES)}")
+                          f"{' or '.join(BUILTIN_POLICIES)}, a training run folder holding "
+                          f"{' and '.join(RUN_FILES)}, a controller .fmu or a controller "
+                          "mapping .yaml")
     missing = [name for name in RUN_FILES if not (run_dir / name).is_file()]
     if missing:
         raise PolicyError(f"{run_dir}: not a training run folder ({', '.join(missing)} "
