@@ -207,7 +207,9 @@ def plot_success_rate(data: ReportData) -> Figure:
     """Grouped bars: success rate per scenario and policy, Wilson 95 % CI whiskers."""
     table = compare(data.results, ["scenario", "label"])
     labels, scenarios = data.labels, data.scenarios
-    fig = _figure(max(6.0, 1.3 * len(scenarios) * max(1, len(labels)) + 2), 4.2)
+    # a readable bar per policy, the legend beside the axes; wide libraries stay on a page
+    per_group = 0.3 * max(1, len(labels)) + 0.6
+    fig = _figure(min(16.0, max(6.0, per_group * len(scenarios) + 3.0)), 4.6)
     ax = fig.add_subplot()
     width = 0.8 / len(labels)
     colours = _colours(labels)
@@ -224,7 +226,7 @@ def plot_success_rate(data: ReportData) -> Figure:
     ax.set_xticks(np.arange(len(scenarios)), scenarios, rotation=20, ha="right")
     ax.set_ylim(0, 1.05)
     ax.set_ylabel("success rate (95 % Wilson CI)")
-    ax.legend(fontsize=8)
+    ax.legend(fontsize=8, loc="upper left", bbox_to_anchor=(1.0, 1.0))
     ax.grid(axis="y", alpha=0.3)
     return fig
 
