@@ -639,8 +639,9 @@ def add_evaluate_parser(subparsers: Any) -> argparse.ArgumentParser:
     p = subparsers.add_parser("evaluate", help="evaluate policies on scenario files",
                               description=__doc__.split("\n")[0])
     p.add_argument("--policy", nargs="+", required=True, metavar="POLICY",
-                   help="random, rule, geometric, or a training run folder (model.pt, "
-                        "config.json); several: each plays the same episodes")
+                   help="random, rule, geometric, a training run folder (model.pt, "
+                        "config.json), a controller .fmu or a controller mapping .yaml; "
+                        "several: each plays the same episodes")
     p.add_argument("--scenarios", nargs="+", default=["scenarios/*.yaml"],
                    help="scenario files or globs (quote globs)")
     p.add_argument("--episodes", type=int, required=True, help="episodes per scenario")

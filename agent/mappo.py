@@ -192,7 +192,7 @@ def _algo(name: str, action_type: AlgoActionType, prior: PriorMode, reward: str,
 #: MAPPO's cost per move. Without it the residual policy, level with the model at first,
 #: drifted after ~30k steps on the default joint into lingering near the goal (held-out
 #: 100 % / 4.1 moves -> 87 % / 8.5 moves at 40k, seed 0); 0.02 and 0.05 kept 95-96 % /
-#: 5.6 moves there (docs/RESULTS.md, "MAPPO's levers").
+#: 5.6 moves there (docs/RESULTS.md, learning benchmark).
 MAPPO_MOVE_COST = 0.05
 
 
