@@ -35,7 +35,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError
 from twin.fmu import REAL_TYPES, CoSimFMU, FMUError, FMUFileError
 from twin.geometry import POSE_FIELDS
 from twin.observation import CONTEXT_FIELDS
-from twin.yamlio import load_yaml, show_value
+from twin.yamlio import load_yaml, show_value, unknown_field
 
 RoleName = Literal["servo", "bolt", "controller"]
 #: What a controller FMU (the policy in the loop) may take per episode: the joint context of
@@ -153,7 +153,7 @@ def _schema_error(path: Path, exc: ValidationError) -> MappingError:
         expected = "expected " + expected.removeprefix("Input should be ")
     if err["type"] == "extra_forbidden":
         model: type[BaseModel] = MappingFile if len(loc) == 1 else VariableMap
-        expected = f"unknown field; expected one of: {', '.join(model.model_fields)}"
+        expected = unknown_field(loc[-1], list(model.model_fields))
     elif err["type"] == "missing":
         return MappingError(f"{path}: {'.'.join(loc)}: required field is missing")
     return _error(path, ".".join(loc) or "(top level)", err.get("input"), expected)

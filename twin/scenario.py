@@ -37,7 +37,7 @@ from twin.geometry import (
     JointGeometry,
 )
 from twin.rewards import NormalisationName, RewardName
-from twin.yamlio import load_yaml, read_user_file, show_value
+from twin.yamlio import load_yaml, read_user_file, show_value, unknown_field
 
 #: Wall margin a sampled initial pose must keep (mm), so it does not start in contact.
 FEASIBILITY_MARGIN_MM = 0.01
@@ -618,7 +618,7 @@ def _describe(err: Any) -> str:
     if isinstance(cause, ScenarioError) and cause.field is not None:
         loc, value, expected = loc + cause.field, cause.value, cause.expected
     elif kind == "extra_forbidden":
-        expected = f"unknown field; expected one of: {', '.join(_fields_at(loc[:-1]))}"
+        expected = unknown_field(loc[-1], _fields_at(loc[:-1]))
     elif kind == "model_type":
         expected = f"expected a mapping with the fields: {', '.join(_fields_at(loc))}"
     path = ".".join(loc) or "(top level)"

@@ -11,10 +11,12 @@
 
 from __future__ import annotations
 
+import difflib
 import os
 import re
 import reprlib
 import stat
+from collections.abc import Sequence
 from pathlib import Path
 
 import yaml
@@ -111,6 +113,14 @@ def read_user_file(path: Path, what: str, max_bytes: int,
     return data
 
 
+def unknown_field(name: str, fields: Sequence[str]) -> str:
+    """The expectation for an unknown field: the nearest known name first (a typo such as
+    ``plate_thicknes_mm``), then all of them."""
+    near = difflib.get_close_matches(name, list(fields), n=1, cutoff=0.75)
+    hint = f"did you mean {near[0]!r}? " if near else ""
+    return f"unknown field; {hint}expected one of: {', '.join(fields)}"
+
+
 def load_yaml(path: Path, what: str, error: type[Exception] = ValueError,
               expected: str = "", max_bytes: int = MAX_YAML_BYTES) -> object:
     """Parsed YAML of the file ``path`` (``YamlLoader``); every problem is one ``error``
@@ -133,4 +143,5 @@ def load_yaml(path: Path, what: str, error: type[Exception] = ValueError,
         raise error(f"{path}: malformed YAML (nested too deeply){expected}") from None
 
 
-__all__ = ["MAX_YAML_BYTES", "YamlLoader", "load_yaml", "read_user_file", "show_value"]
+__all__ = ["MAX_YAML_BYTES", "YamlLoader", "load_yaml", "read_user_file", "show_value",
+           "unknown_field"]

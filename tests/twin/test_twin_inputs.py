@@ -244,7 +244,8 @@ def test_check_scenario_checks_the_plant(tmp_path: Path, fmu_dir: Path,
     ("kp_per_s: 200.0", "kp_per_s: '200'", r"parameters\.kp_per_s = '200': expected a valid "
                                            r"number"),
     ("role: servo", "role: 7", r"role = 7: expected 'servo', 'bolt' or 'controller'"),
-    ("inputs:", "inpts:", r"inpts = .*unknown field; expected one of: role, fmu"),
+    ("inputs:", "inpts:", r"inpts = .*unknown field; did you mean 'inputs'\? expected one of: "
+                          r"role, fmu"),
 ])
 def test_mapping_values_are_not_coerced(tmp_path: Path, fmu_dir: Path, old: str, new: str,
                                         message: str) -> None:
@@ -417,3 +418,16 @@ def test_a_field_given_twice_is_an_error_not_the_last_value(tmp_path: Path) -> N
 
     text = "base: &b {a: 1, b: 2}\nderived: {<<: *b, b: 3}\n"
     assert yaml.load(text, Loader=YamlLoader)["derived"] == {"a": 1, "b": 3}
+
+
+def test_an_unknown_field_suggests_the_nearest_one(tmp_path: Path) -> None:
+    path = tmp_path / "typo.yaml"
+    path.write_text("name: typo\njoint:\n  plate_thicknes_mm: 20\n")
+    with pytest.raises(ScenarioError, match=r"joint\.plate_thicknes_mm = 20: unknown field; "
+                                            r"did you mean 'plate_thickness_mm'\? expected "
+                                            r"one of: bolt_size"):
+        load_scenario(path)
+    far = tmp_path / "far.yaml"  # nothing near: no guess, just the list
+    far.write_text("name: far\njoint:\n  colour: red\n")
+    with pytest.raises(ScenarioError, match=r"colour = 'red': unknown field; expected one of"):
+        load_scenario(far)
