@@ -40,7 +40,9 @@ import logging
 import os
 import secrets
 import socket
-from collections.abc import Callable, Sequence
+import sys
+import tempfile
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
 from multiprocessing.connection import Client, Connection, Listener
 from typing import Any
@@ -120,13 +122,39 @@ def connect_ray(address: str | None, num_cpus: int | None = None) -> bool:
     check_ray_address(address)
     kwargs: dict[str, Any] = ({"address": address} if address
                               else {"num_cpus": num_cpus, "include_dashboard": False})
-    try:
-        ray.init(log_to_driver=False, **kwargs)
-    except (ConnectionError, RuntimeError, ValueError) as err:
-        raise RayConnectError(f"--ray {address or ''}: cannot start or reach Ray ({err}); "
-                              "expected a cluster address such as auto, HOST:6379 or "
-                              "ray://HOST:10001, or none for a local Ray") from None
+    with _stderr_held() as held:
+        try:
+            ray.init(log_to_driver=False, **kwargs)
+        except (ConnectionError, RuntimeError, ValueError) as err:
+            held["drop"] = True  # the one-line error below says it all
+            raise RayConnectError(f"--ray {address or ''}: cannot start or reach Ray ({err}); "
+                                  "expected a cluster address such as auto, HOST:6379 or "
+                                  "ray://HOST:10001, or none for a local Ray") from None
     return True
+
+
+@contextlib.contextmanager
+def _stderr_held() -> Iterator[dict[str, bool]]:
+    """Hold what is written to file descriptor 2 while Ray starts: Ray's C++ core logs a
+    warning a second while it retries an address, and on failure only our one-line error
+    should reach the user. Unless ``held["drop"]`` is set, the held output is written out
+    afterwards (Ray's start-up messages on success)."""
+    held = {"drop": False}
+    sys.stderr.flush()
+    saved = os.dup(2)
+    with tempfile.TemporaryFile() as tmp:
+        os.dup2(tmp.fileno(), 2)
+        try:
+            yield held
+        finally:
+            sys.stderr.flush()
+            os.dup2(saved, 2)
+            os.close(saved)
+            if not held["drop"]:
+                tmp.seek(0)
+                text = tmp.read()
+                if text:
+                    os.write(2, text)
 
 
 def disconnect_ray(started: bool) -> None:
