@@ -25,7 +25,6 @@ import contextlib
 import hashlib
 import importlib.util
 import io
-import os
 import shutil
 import tempfile
 import uuid
@@ -42,6 +41,7 @@ from agent.mappo import AlgoConfig
 from agent.networks import TreeAction
 from agent.policies import PolicyError, check_run_folder
 from agent.ppo import PPO, Advice
+from agent.runfiles import atomic_path
 from twin.observation import CONTEXT_FIELDS, OBS_BOUND, ObservationLayout
 from twin.scenario import Scenario, load_default_scenario
 
@@ -106,8 +106,8 @@ def check_fmu_exportable(run_dir: Path, algo: AlgoConfig, what: str) -> None:
 # --------------------------------------------------------------------------- writing
 @contextlib.contextmanager
 def atomic_output(path: Path, flag: str) -> Iterator[Path]:
-    """A temporary file beside ``path`` to write; renamed onto ``path`` if the block ends
-    normally, removed otherwise. ``ExportError`` for a folder or an unwritable place."""
+    """``agent.runfiles.atomic_path`` with the export's checks: ``ExportError`` for a
+    folder, a missing folder or an unwritable place."""
     path = Path(path)
     if path.is_dir():
         raise ExportError(f"{flag} {path}: is a folder; expected a file path")
@@ -115,17 +115,10 @@ def atomic_output(path: Path, flag: str) -> Iterator[Path]:
     if not parent.is_dir():
         raise ExportError(f"{flag} {path}: folder {parent} does not exist")
     try:
-        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}-", suffix=".part", dir=parent)
+        with atomic_path(path) as tmp:
+            yield tmp
     except OSError as err:
-        raise ExportError(f"{flag} {path}: cannot write there ({err.strerror})") from None
-    os.close(fd)
-    try:
-        yield Path(tmp)
-        os.chmod(tmp, 0o644)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+        raise ExportError(f"{flag} {path}: cannot write there ({err.strerror or err})") from None
 
 
 # --------------------------------------------------------------------------- ONNX

@@ -7,29 +7,39 @@ file where a resume would read it.
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import io
 import os
 import subprocess
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
 from typing import Any
 
 
-def atomic_write(path: Path, write: Callable[[Path], Any]) -> None:
-    """``write(tmp)`` writes a temporary file beside ``path``, which then replaces ``path``
-    (``os.replace``, after an fsync): readers see the old file or the new one, never half.
-    A failed write removes the temporary file."""
+@contextlib.contextmanager
+def atomic_path(path: Path) -> Iterator[Path]:
+    """A temporary file beside ``path`` for the block to write; it then replaces ``path``
+    (``os.replace``, after an fsync), so readers see the old file or the new one, never
+    half. The file is created first, so an unwritable place fails before any work; a
+    failed block removes it."""
     path = Path(path)
     tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    tmp.touch()
     try:
-        write(tmp)
+        yield tmp
         with open(tmp, "rb") as f:
             os.fsync(f.fileno())
         os.replace(tmp, path)
     except BaseException:
         tmp.unlink(missing_ok=True)
         raise
+
+
+def atomic_write(path: Path, write: Callable[[Path], Any]) -> None:
+    """``write(tmp)`` inside ``atomic_path(path)``."""
+    with atomic_path(path) as tmp:
+        write(tmp)
 
 
 def save_torch(path: Path, data: Any) -> None:
@@ -87,5 +97,5 @@ def read_metrics_csv(path: Path) -> list[dict[str, float]]:
         return [{k: float(v) for k, v in row.items() if v != ""} for row in csv.DictReader(f)]
 
 
-__all__ = ["atomic_write", "git_revision", "read_metrics_csv", "save_torch",
+__all__ = ["atomic_path", "atomic_write", "git_revision", "read_metrics_csv", "save_torch",
            "write_bytes", "write_metrics_csv", "write_text"]
