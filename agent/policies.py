@@ -144,7 +144,8 @@ def is_controller_spec(spec: str) -> bool:
     return Path(spec).suffix in {".fmu", ".yaml", ".yml"}
 
 
-def _check_run_folder(run_dir: Path, spec: str) -> None:
+def check_run_folder(run_dir: Path, spec: str) -> None:
+    """``PolicyError`` unless ``run_dir`` holds a training run's files (also for export)."""
     if not run_dir.is_dir():
         raise PolicyError(f"--policy = {spec!r}: no such run folder; expected "
                           f"{' or '.join(BUILTIN_POLICIES)}, a training run folder holding "
@@ -160,10 +161,6 @@ def _check_run_folder(run_dir: Path, spec: str) -> None:
     except (OSError, UnicodeDecodeError, json.JSONDecodeError) as err:
         raise PolicyError(f"{config}: corrupt run config ({err}); expected the JSON "
                           "written by agent.train") from None
-
-
-#: Public name: ``agent.export`` checks a run folder the same way.
-check_run_folder = _check_run_folder
 
 
 def load_trained_policy(run_dir: Path) -> TrainedPolicy:
@@ -192,7 +189,7 @@ def load_policy(spec: str) -> Policy:
     if is_controller_spec(spec):
         return ControllerFmuPolicy(Path(spec))
     run_dir = Path(spec)
-    _check_run_folder(run_dir, spec)
+    check_run_folder(run_dir, spec)
     return load_trained_policy(run_dir)
 
 
@@ -217,6 +214,7 @@ __all__ = [
     "PolicyError",
     "RandomPolicy",
     "TrainedPolicy",
+    "check_run_folder",
     "load_policy",
     "load_trained_policy",
     "policy_fingerprint",
