@@ -245,6 +245,8 @@ def test_float_step_multiples_accepted(tmp_path: Path) -> None:
     ("joint", "clearance_class", "loose", "expected 'fine', 'medium' or 'coarse'"),
     ("episode", "max_steps", 0, "expected greater than or equal to 1"),
     ("episode", "max_steps", 2.5, "valid integer"),
+    ("episode", "move_cost", 2.0, "expected less than or equal to 1"),
+    ("episode", "move_cost", -0.1, "expected greater than or equal to 0"),
     ("episode", "tilt_tol_deg", 0.0, "expected greater than 0"),
     ("episode", "reward", "dense", "'adaptive'"),
     ("sensing", "vision_noise_mm", -0.1, "expected greater than or equal to 0"),
