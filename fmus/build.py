@@ -28,6 +28,10 @@ REPO_DIR = FMUS_DIR.parent
 BUILD_DIR = REPO_DIR / "build"
 CONTACT_SOURCES = REPO_DIR / "twin" / "contact"
 CONTACT_LIBRARY = BUILD_DIR / "contact" / "bolt_contact.so"
+#: The FMI 2.0 skeleton that ServoXY, Faulty and BoltPolicy share; each FMU's ``sources/`` gets
+#: a copy, so each rebuilds on its own (their CMakeLists look beside themselves first).
+FMI2_SKELETON = (FMUS_DIR / "fmi2_common" / "fmi2_skeleton.c",
+                 FMUS_DIR / "fmi2_common" / "fmi2_skeleton.h")
 
 #: Fixed timestamp for the archive members, so rebuilding unchanged sources gives the same zip.
 _ZIP_DATE = (1980, 1, 1, 0, 0, 0)
@@ -91,10 +95,12 @@ def write_fmu(fmu_path: Path, files: dict[str, Path]) -> Path:
 
 
 def build_cmake_fmu(src_dir: Path, model_identifier: str, out_dir: Path,
-                    sources: Sequence[str] = (), fmi3: bool = False) -> Path:
+                    sources: Sequence[str | Path] = (), fmi3: bool = False) -> Path:
     """Compile a C FMU with cmake and package modelDescription.xml, binary and sources.
 
-    FMI 2.0 puts the binary in ``binaries/linux64/``, FMI 3.0 in ``binaries/x86_64-linux/``.
+    ``sources`` go into the FMU's ``sources/`` under their file names: a ``str`` is a file of
+    ``src_dir``, a ``Path`` is taken as it is (the shared ``FMI2_SKELETON``). FMI 2.0 puts the
+    binary in ``binaries/linux64/``, FMI 3.0 in ``binaries/x86_64-linux/``.
     """
     import fmpy
 
@@ -110,7 +116,9 @@ def build_cmake_fmu(src_dir: Path, model_identifier: str, out_dir: Path,
             raise BuildError(f"{model_identifier}: cmake did not produce {binary}")
         files = {"modelDescription.xml": src_dir / "modelDescription.xml",
                  f"binaries/{platform}/{model_identifier}.so": binary}
-        files.update({f"sources/{name}": src_dir / name for name in sources})
+        for source in sources:
+            path = source if isinstance(source, Path) else src_dir / source
+            files[f"sources/{path.name}"] = path
         return write_fmu(Path(out_dir) / f"{model_identifier}.fmu", files)
 
 
@@ -135,7 +143,7 @@ def build_contact_library(target: Path = CONTACT_LIBRARY) -> Path:
 def build_servo(out_dir: Path) -> Path:
     """ServoXY: the x-y servo stage (C, FMI 2.0 co-simulation)."""
     return build_cmake_fmu(FMUS_DIR / "servo_xy", "ServoXY", out_dir,
-                           sources=("servo_xy.c", "servo_xy.h"))
+                           sources=("CMakeLists.txt", "servo_xy.c", "servo_xy.h", *FMI2_SKELETON))
 
 
 def build_vendor_servo(out_dir: Path) -> Path:
@@ -148,7 +156,7 @@ def build_vendor_servo(out_dir: Path) -> Path:
 def build_faulty(out_dir: Path) -> Path:
     """Faulty: fault injection for the fault-handling tests (C, FMI 2.0 co-simulation)."""
     return build_cmake_fmu(FMUS_DIR / "faulty", "Faulty", out_dir,
-                           sources=("faulty.c", "faulty.h"))
+                           sources=("CMakeLists.txt", "faulty.c", "faulty.h", *FMI2_SKELETON))
 
 
 def _optional_builder(path: Path, func_name: str, **kwargs: Callable[[], Path]

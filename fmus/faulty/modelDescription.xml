@@ -18,6 +18,7 @@
     providesDirectionalDerivative="false">
     <SourceFiles>
       <File name="faulty.c"/>
+      <File name="fmi2_skeleton.c"/>
     </SourceFiles>
   </CoSimulation>
 

@@ -1,5 +1,7 @@
 # Builds binaries/<platform>/ServoXY.so; packaging into the .fmu is done by fmus/build.py.
 #   cmake -S fmus/servo_xy -B <dir> -DFMI_HEADERS_DIR=<fmpy>/c-code && cmake --build <dir>
+# The FMU's sources/ holds this file too, so an unpacked FMU rebuilds the same way:
+#   cmake -S <unpacked FMU>/sources -B <dir> -DFMI_HEADERS_DIR=<FMI 2.0 headers> && ...
 cmake_minimum_required(VERSION 3.16)
 project(ServoXY LANGUAGES C)
 
@@ -9,9 +11,21 @@ if(NOT EXISTS "${FMI_HEADERS_DIR}/fmi2Functions.h")
                       "-DFMI_HEADERS_DIR=<fmpy package>/c-code")
 endif()
 
+# The shared FMI 2.0 skeleton: in fmus/fmi2_common/ in the repository, beside this file in an
+# FMU's sources/ (fmus/build.py copies it there). modelDescription.xml: beside this file in
+# the repository, one folder up in an unpacked FMU.
+set(FMI2_SKELETON_DIR "${CMAKE_CURRENT_SOURCE_DIR}/../fmi2_common")
+if(EXISTS "${CMAKE_CURRENT_SOURCE_DIR}/fmi2_skeleton.c")
+  set(FMI2_SKELETON_DIR "${CMAKE_CURRENT_SOURCE_DIR}")
+endif()
+set(MODEL_DESCRIPTION "${CMAKE_CURRENT_SOURCE_DIR}/modelDescription.xml")
+if(NOT EXISTS "${MODEL_DESCRIPTION}")
+  set(MODEL_DESCRIPTION "${CMAKE_CURRENT_SOURCE_DIR}/../modelDescription.xml")
+endif()
+
 # The GUID lives in servo_xy.h and modelDescription.xml; refuse to build if they disagree,
 # since fmi2Instantiate rejects a GUID that does not match the binary.
-file(READ "${CMAKE_CURRENT_SOURCE_DIR}/modelDescription.xml" _md)
+file(READ "${MODEL_DESCRIPTION}" _md)
 file(READ "${CMAKE_CURRENT_SOURCE_DIR}/servo_xy.h" _hdr)
 string(REGEX MATCH "guid=\"([^\"]+)\"" _ "${_md}")
 set(_md_guid "${CMAKE_MATCH_1}")
@@ -26,8 +40,8 @@ if(NOT CMAKE_BUILD_TYPE)
   set(CMAKE_BUILD_TYPE Release)
 endif()
 
-add_library(ServoXY SHARED servo_xy.c)
-target_include_directories(ServoXY PRIVATE "${FMI_HEADERS_DIR}")
+add_library(ServoXY SHARED servo_xy.c "${FMI2_SKELETON_DIR}/fmi2_skeleton.c")
+target_include_directories(ServoXY PRIVATE "${FMI_HEADERS_DIR}" "${FMI2_SKELETON_DIR}")
 target_compile_options(ServoXY PRIVATE -Wall -Wextra -Wno-unused-parameter)
 target_link_libraries(ServoXY PRIVATE m)
 set_target_properties(ServoXY PROPERTIES

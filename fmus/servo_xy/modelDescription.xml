@@ -18,6 +18,7 @@
     providesDirectionalDerivative="false">
     <SourceFiles>
       <File name="servo_xy.c"/>
+      <File name="fmi2_skeleton.c"/>
     </SourceFiles>
   </CoSimulation>
 

@@ -292,7 +292,9 @@ def test_build_script_builds_one_fmu_and_reports_failures(
     assert capsys.readouterr().out == f"ServoXY: {tmp_path / 'ServoXY.fmu'}\n"
     with zipfile.ZipFile(tmp_path / "ServoXY.fmu") as zf:
         assert set(zf.namelist()) == {"modelDescription.xml", "binaries/linux64/ServoXY.so",
-                                      "sources/servo_xy.c", "sources/servo_xy.h"}
+                                      "sources/CMakeLists.txt", "sources/servo_xy.c",
+                                      "sources/servo_xy.h", "sources/fmi2_skeleton.c",
+                                      "sources/fmi2_skeleton.h"}
     assert validate_fmu(str(tmp_path / "ServoXY.fmu")) == []
 
     def broken(out_dir: Path) -> Path:
