@@ -8,9 +8,10 @@ policy as deployable artefacts.
   ``path`` int64 [B] and ``magnitude`` [B, 2] (``tree``), clipped as ``ActionSpec.to_env``.
   The observation builder and the move mapping of tree/flat actions stay in Python.
 * FMU (runs whose whole chain is plain arithmetic: ``shaft`` actions, no estimate, no
-  prior): ``BoltPolicy``, FMI 2.0 co-simulation in C (``fmus/policy_fmu/policy_fmu.c``) with
-  the weights compiled in as constants (generated ``policy_model.h``), built with the
-  project's CMake; its ``sources/`` holds all it needs to be rebuilt.
+  prior): ``BoltPolicy``, FMI 2.0 co-simulation in C (``fmus/policy_fmu/policy_fmu.c`` on the
+  shared skeleton ``fmus/fmi2_common/``) with the weights compiled in as constants (generated
+  ``policy_model.h``), built with the project's CMake; its ``sources/`` holds all it needs to
+  be rebuilt.
 * SSP: the closed loop (policy, servo, bolt FMUs, their connections and a scenario's
   parameters) as SSP 1.0 (``agent.ssp``).
 
@@ -47,9 +48,14 @@ from twin.scenario import Scenario, load_default_scenario
 
 ROOT = Path(__file__).resolve().parent.parent
 POLICY_FMU_SOURCES = ROOT / "fmus" / "policy_fmu"
+FMI2_SKELETON_SOURCES = ROOT / "fmus" / "fmi2_common"
 MODEL_IDENTIFIER = "BoltPolicy"
+#: The files of the FMU's ``sources/`` copied as they are, by folder.
+_COPIED_SOURCES = {"CMakeLists.txt": POLICY_FMU_SOURCES, "policy_fmu.c": POLICY_FMU_SOURCES,
+                   "fmi2_skeleton.c": FMI2_SKELETON_SOURCES,
+                   "fmi2_skeleton.h": FMI2_SKELETON_SOURCES}
 #: Files of the FMU's ``sources/`` (the generated header included).
-FMU_SOURCE_FILES = ("CMakeLists.txt", "policy_fmu.c", "policy_model.h")
+FMU_SOURCE_FILES = (*_COPIED_SOURCES, "policy_model.h")
 #: The policy FMU's variables in value-reference order (``policy_fmu.c``'s enum).
 FMU_PARAMETERS = (*CONTEXT_FIELDS, "shaft_travel_max_mm", "sample_period_s")
 FMU_INPUTS = ("theta_xz_deg", "theta_yz_deg", "s_x_mm", "s_y_mm")
@@ -318,6 +324,8 @@ def model_description(guid: str, starts: list[float], algo_name: str) -> str:
     first_out = len(FMU_PARAMETERS) + len(FMU_INPUTS) + 1
     outputs = "\n".join(f'      <Unknown index="{first_out + i}" dependencies=""/>'
                         for i in range(len(FMU_OUTPUTS)))
+    source_files = "\n".join(f'      <File name="{name}"/>' for name in FMU_SOURCE_FILES
+                             if name.endswith(".c"))
     return f"""<?xml version="1.0" encoding="UTF-8"?>
 <fmiModelDescription
   fmiVersion="2.0"
@@ -334,7 +342,7 @@ def model_description(guid: str, starts: list[float], algo_name: str) -> str:
     canSerializeFMUstate="false"
     providesDirectionalDerivative="false">
     <SourceFiles>
-      <File name="policy_fmu.c"/>
+{source_files}
     </SourceFiles>
   </CoSimulation>
   <UnitDefinitions>
@@ -365,8 +373,7 @@ def generated_sources(ppo: PPO, algo: AlgoConfig, scenario: Scenario | None = No
     """Every file the policy FMU is built from: ``{name: content}`` (deterministic)."""
     scenario = scenario or load_default_scenario()
     header = model_header(ppo, algo.layout, scenario)
-    files = {name: (POLICY_FMU_SOURCES / name).read_bytes()
-             for name in FMU_SOURCE_FILES if name != "policy_model.h"}
+    files = {name: (folder / name).read_bytes() for name, folder in _COPIED_SOURCES.items()}
     files["policy_model.h"] = header.encode()
     files["modelDescription.xml"] = model_description(
         header_guid(header), start_values(scenario), algo.name).encode()

@@ -13,7 +13,14 @@ import pytest
 import torch
 
 from agent import cli
-from agent.export import FMU_INPUTS, generated_sources, load_run, onnx_bytes, onnx_io
+from agent.export import (
+    FMU_INPUTS,
+    FMU_SOURCE_FILES,
+    generated_sources,
+    load_run,
+    onnx_bytes,
+    onnx_io,
+)
 from agent.mappo import ALGORITHMS, make_agent
 from agent.policies import load_policy
 from agent.ppo import PPO
@@ -101,12 +108,12 @@ def test_policy_fmu_is_valid_and_carries_its_generated_sources(shaft_run: Path,
     ppo, algo = load_run(shaft_run)
     again = generated_sources(*load_run(shaft_run))
     assert generated_sources(ppo, algo) == again  # byte-identical C sources
+    assert set(FMU_SOURCE_FILES) == {"policy_fmu.c", "policy_model.h", "CMakeLists.txt",
+                                     "fmi2_skeleton.c", "fmi2_skeleton.h"}
     with zipfile.ZipFile(policy_fmu) as zf:
-        names = set(zf.namelist())
-        assert {"modelDescription.xml", "binaries/linux64/BoltPolicy.so",
-                "sources/policy_fmu.c", "sources/policy_model.h",
-                "sources/CMakeLists.txt"} <= names
-        for name in ("policy_fmu.c", "policy_model.h", "CMakeLists.txt"):
+        assert set(zf.namelist()) == {"modelDescription.xml", "binaries/linux64/BoltPolicy.so",
+                                      *(f"sources/{name}" for name in FMU_SOURCE_FILES)}
+        for name in FMU_SOURCE_FILES:
             assert zf.read(f"sources/{name}") == again[name]
         assert zf.read("modelDescription.xml") == again["modelDescription.xml"]
 
