@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import importlib.util
+import shutil
+import subprocess
 from collections.abc import Callable, Iterator
 from pathlib import Path
 from types import ModuleType
@@ -15,6 +17,8 @@ FMU_SOURCES = REPO_DIR / "fmus"
 #: What an FMU is built from, as in the Makefile: the FMU sources and the twin package
 #: (BoltExudyn bundles twin/bolt_model.py).
 SOURCE_DIRS = (FMU_SOURCES, REPO_DIR / "twin")
+#: The shared FMI 2.0 skeleton of the C FMUs (``fmus/fmi2_common/``).
+FMI2_SKELETON_FILES = ("fmi2_skeleton.c", "fmi2_skeleton.h")
 
 
 def _load_build_script() -> ModuleType:
@@ -67,6 +71,65 @@ def fmu_path(fmu_dir: Path) -> Callable[[str], Path]:
         return path
 
     return get
+
+
+def _rebuild_from_sources(fmu: Path, folder: Path, route: str) -> Path:
+    """Unpack the C FMU ``fmu`` into ``folder`` and build its binary anew from ``sources/``
+    alone: with the CMakeLists.txt there (``route="cmake"``) or, as a generic FMI tool would,
+    by compiling the modelDescription's SourceFiles with cc (``route="source_files"``).
+    Returns ``folder``, the unpacked FMU with the rebuilt binary in place of its own."""
+    from fmpy import extract, platform, read_model_description
+
+    extract(str(fmu), unzipdir=str(folder))
+    md = read_model_description(str(folder))
+    identifier = md.coSimulation.modelIdentifier
+    binary = folder / "binaries" / platform / f"{identifier}.so"
+    binary.unlink()
+    headers = _load_build_script().fmi_headers_dir()
+    sources = folder / "sources"
+    build_dir = folder.parent / f"{folder.name}-build"
+    if route == "cmake":
+        for cmd in (["cmake", "-S", str(sources), "-B", str(build_dir),
+                     f"-DFMI_HEADERS_DIR={headers}"], ["cmake", "--build", str(build_dir)]):
+            subprocess.run(cmd, check=True, capture_output=True)
+        shutil.copyfile(build_dir / "binaries" / f"{identifier}.so", binary)
+    else:
+        files = md.buildConfigurations[0].sourceFileSets[0].sourceFiles
+        subprocess.run(["cc", "-shared", "-fPIC", "-std=c99", "-O2", f"-I{sources}",
+                        f"-I{headers}", *(str(sources / name) for name in files), "-o",
+                        str(binary), "-lm"], check=True, capture_output=True)
+    return folder
+
+
+def _assert_rebuilds_from_sources(fmu: Path, folder: Path, route: str,
+                                  start_values: dict[str, float]) -> None:
+    """``fmu``'s sources/ carry the shared FMI 2.0 skeleton as it is in ``fmus/fmi2_common/``
+    and list it among the SourceFiles; rebuilt from sources/ alone (``_rebuild_from_sources``),
+    the binary simulates exactly as the shipped one (0.2 s, ``start_values`` set)."""
+    import numpy as np
+    from fmpy import read_model_description, simulate_fmu
+
+    rebuilt = _rebuild_from_sources(fmu, folder, route)
+    for name in FMI2_SKELETON_FILES:
+        assert (rebuilt / "sources" / name).read_bytes() == \
+            (FMU_SOURCES / "fmi2_common" / name).read_bytes()
+    md = read_model_description(str(rebuilt))
+    source_files = md.buildConfigurations[0].sourceFileSets[0].sourceFiles
+    assert "fmi2_skeleton.c" in source_files
+    assert all((rebuilt / "sources" / name).is_file() for name in source_files)
+    kwargs = {"stop_time": 0.2, "step_size": 0.01, "start_values": start_values}
+    want = simulate_fmu(str(fmu), **kwargs)
+    got = simulate_fmu(str(rebuilt), **kwargs)
+    assert got.dtype.names == want.dtype.names
+    for name in want.dtype.names:
+        np.testing.assert_array_equal(got[name], want[name], err_msg=name)
+
+
+@pytest.fixture(scope="session")
+def assert_rebuilds_from_sources() -> Callable[[Path, Path, str, dict[str, float]], None]:
+    """``assert_rebuilds_from_sources(fmu, folder, route, start_values)``: a C FMU on the
+    shared skeleton rebuilds from its sources/ alone (``route``: "cmake" or "source_files")."""
+    return _assert_rebuilds_from_sources
 
 
 @pytest.fixture(scope="session")

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import dataclasses
 import zipfile
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -116,6 +117,15 @@ def test_policy_fmu_is_valid_and_carries_its_generated_sources(shaft_run: Path,
         for name in FMU_SOURCE_FILES:
             assert zf.read(f"sources/{name}") == again[name]
         assert zf.read("modelDescription.xml") == again["modelDescription.xml"]
+
+
+@pytest.mark.parametrize("route", ["cmake", "source_files"])
+def test_policy_fmu_rebuilds_from_its_own_sources(
+        policy_fmu: Path, tmp_path: Path, route: str,
+        assert_rebuilds_from_sources: Callable[[Path, Path, str, dict[str, float]], None]
+) -> None:
+    assert_rebuilds_from_sources(policy_fmu, tmp_path / "policy", route,
+                                 {"theta_xz_deg": 0.2, "s_x_mm": -0.05})
 
 
 def _play(env: BoltPostureEnv, policy: object | None, seed: int) -> list[tuple[float, ...]]:
