@@ -38,6 +38,7 @@ import numpy as np
 
 import twin  # noqa: F401
 from twin import bolt_model, servo
+from twin.compiled_kinematics import CompiledKinematics
 from twin.controllers import control
 from twin.env import BoltPostureEnv
 from twin.estimator import PoseEstimator
@@ -110,8 +111,9 @@ def class_timers(timers: Timers) -> Callable[[], None]:
     targets = [(bolt_model.BoltModel, "advance_to", "exudyn_model"),
                (bolt_model.BoltModel, "_compute_outputs", "exudyn_model"),
                (servo.ServoXY, "step", "servo_model"),
-               (JointKinematics, "rotation_move", "joint_model"),
-               (JointKinematics, "translation_move", "joint_model"),
+               # the Python reference and the compiled model the environment uses
+               *((cls, attr, "joint_model") for cls in (JointKinematics, CompiledKinematics)
+                 for attr in ("rotation_move", "translation_move")),
                (PoseEstimator, "update", "estimator")]
     originals = [getattr(cls, attr) for cls, attr, _ in targets]
     for (cls, attr, name), fn in zip(targets, originals, strict=True):

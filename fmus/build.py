@@ -1,13 +1,14 @@
 """Build every FMU of the twin into one folder.
 
-    python fmus/build.py --out build/fmus            # all FMUs
+    python fmus/build.py --out build/fmus            # all FMUs (and joint_kinematics.so)
     python fmus/build.py --out build/fmus --only ServoXY
 
 ``BUILDERS`` maps an FMU name to a function ``build(out_dir) -> path of the .fmu``. C FMUs are
 compiled with cmake + gcc against FMPy's bundled FMI headers, in a throw-away build folder
 under ``build/`` (never /tmp, so concurrent builds of different checkouts stay apart). The
 bolt model's compiled contact law (``twin/contact``, C++) is built the same way into
-``build/contact/`` (where the in-process model loads it) and bundled into BoltExudyn.
+``build/contact/`` (where the in-process model loads it) and bundled into BoltExudyn; the
+environment's compiled joint model (``twin/kinematics_c``, C) into ``build/kinematics/``.
 """
 
 from __future__ import annotations
@@ -28,6 +29,8 @@ REPO_DIR = FMUS_DIR.parent
 BUILD_DIR = REPO_DIR / "build"
 CONTACT_SOURCES = REPO_DIR / "twin" / "contact"
 CONTACT_LIBRARY = BUILD_DIR / "contact" / "bolt_contact.so"
+KINEMATICS_SOURCES = REPO_DIR / "twin" / "kinematics_c"
+KINEMATICS_LIBRARY = BUILD_DIR / "kinematics" / "joint_kinematics.so"
 
 #: Fixed timestamp for the archive members, so rebuilding unchanged sources gives the same zip.
 _ZIP_DATE = (1980, 1, 1, 0, 0, 0)
@@ -114,22 +117,34 @@ def build_cmake_fmu(src_dir: Path, model_identifier: str, out_dir: Path,
         return write_fmu(Path(out_dir) / f"{model_identifier}.fmu", files)
 
 
-def build_contact_library(target: Path = CONTACT_LIBRARY) -> Path:
-    """``bolt_contact.so``: the bolt model's contact law and its Jacobian (C++, ctypes)."""
+def _build_library(sources: Path, target: Path, what: str) -> Path:
+    """A ctypes library: ``cmake -S sources``, its ``lib/<target name>`` copied to
+    ``target``."""
     BUILD_DIR.mkdir(parents=True, exist_ok=True)
-    with tempfile.TemporaryDirectory(prefix="cmake-contact-", dir=BUILD_DIR) as tmp:
-        _run(["cmake", "-S", str(CONTACT_SOURCES), "-B", tmp, "-DCMAKE_BUILD_TYPE=Release"],
-             "bolt_contact: cmake configure")
-        _run(["cmake", "--build", tmp, "--parallel", "2"], "bolt_contact: cmake build")
+    with tempfile.TemporaryDirectory(prefix=f"cmake-{what}-", dir=BUILD_DIR) as tmp:
+        _run(["cmake", "-S", str(sources), "-B", tmp, "-DCMAKE_BUILD_TYPE=Release"],
+             f"{what}: cmake configure")
+        _run(["cmake", "--build", tmp, "--parallel", "2"], f"{what}: cmake build")
         built = Path(tmp) / "lib" / target.name
         if not built.is_file():
-            raise BuildError(f"bolt_contact: cmake did not produce {built}")
+            raise BuildError(f"{what}: cmake did not produce {built}")
         # Replace atomically: a running process may have the old library mapped.
         target.parent.mkdir(parents=True, exist_ok=True)
         part = target.with_name(target.name + ".part")
         shutil.copy2(built, part)
         os.replace(part, target)
     return target
+
+
+def build_contact_library(target: Path = CONTACT_LIBRARY) -> Path:
+    """``bolt_contact.so``: the bolt model's contact law and its Jacobian (C++, ctypes)."""
+    return _build_library(CONTACT_SOURCES, target, "bolt_contact")
+
+
+def build_kinematics_library(target: Path = KINEMATICS_LIBRARY) -> Path:
+    """``joint_kinematics.so``: the environment's compiled joint model (C, ctypes; not part
+    of an FMU: ``twin.compiled_kinematics`` loads it from ``build/kinematics``)."""
+    return _build_library(KINEMATICS_SOURCES, target, "joint_kinematics")
 
 
 def build_servo(out_dir: Path) -> Path:
@@ -198,6 +213,12 @@ def main(argv: Sequence[str] | None = None) -> int:
 
     out_dir = args.out.resolve()
     failed = []
+    if not args.only:  # not an FMU, but the environment's fast path: built with them all
+        try:
+            print(f"joint_kinematics: {build_kinematics_library()}")
+        except Exception as exc:
+            failed.append("joint_kinematics")
+            print(f"joint_kinematics: FAILED: {exc}", file=sys.stderr)
     for name in names:
         try:
             path = BUILDERS[name](out_dir)

@@ -401,6 +401,19 @@ class JointKinematics:
             jac[0][j], jac[1][j] = (rp[0] - r[0]) / h, (rp[1] - r[1]) / h
         return jac
 
+    def fd_jacobian(self, start: Pose, move: Vec2, x_pred: Pose,
+                    steps: tuple[float, float, float, float]) -> list[list[float]]:
+        """d predict(x, move).pose / dx at ``start`` by forward differences (the station's
+        filter, ``twin.estimator``): column ``c`` is ``(predict(start + steps[c] e_c,
+        move).pose - x_pred) / steps[c]``; rows in pose order."""
+        jac = [[0.0] * 4 for _ in range(4)]
+        for c, h in enumerate(steps):
+            probe = Pose(*(v + (h if i == c else 0.0) for i, v in enumerate(start)))
+            p = self.predict(probe, move).pose
+            for r in range(4):
+                jac[r][c] = (p[r] - x_pred[r]) / h
+        return jac
+
     def translation_move(self, pose: Pose, offset_mm: Vec2,
                          margin_mm: float = TRANSLATION_MARGIN_MM) -> Vec2:
         """Shaft move (mm) that translates the bolt by ``offset_mm`` without tilting it:

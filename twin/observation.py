@@ -27,6 +27,7 @@ from dataclasses import dataclass, fields
 
 import numpy as np
 
+from twin.compiled_kinematics import kinematics
 from twin.geometry import POSE_FIELDS, JointGeometry
 from twin.kinematics import JointKinematics, Pose
 
@@ -78,9 +79,10 @@ class JointContext:
                    max_tilt_step_deg, noise_mm, noise_deg, wall_friction, servo_saturation_mm)
 
     def kinematics(self) -> JointKinematics:
-        """The contact-aware model of this joint."""
-        return JointKinematics(self.clearance_mm, self.lever_mm, self.top_lever_mm,
-                               self.wall_friction, self.servo_saturation_mm)
+        """The contact-aware model of this joint: compiled where it is built (same results
+        as the Python reference, ``twin.compiled_kinematics``); one instance per joint."""
+        return kinematics(self.clearance_mm, self.lever_mm, self.top_lever_mm,
+                          self.wall_friction, self.servo_saturation_mm)
 
     def pose_scales(self) -> np.ndarray:
         """Scale-free units of a pose, float [4]: max tilt (deg) twice, clearance (mm) twice."""
