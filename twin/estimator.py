@@ -12,7 +12,8 @@ the (precise) tilt measurement.
 Extended Kalman filter on ``x = (theta_xz, theta_yz, s_x, s_y)`` (deg, mm):
 
 * predict: ``x- = f(x, move)`` (``JointKinematics.predict``), ``P- = F P F' + Q`` with the
-  Jacobian ``F`` by forward differences and the model error ``Q``: ``MODEL_TILT_ERROR`` of
+  Jacobian ``F`` by forward differences (``JointKinematics.fd_jacobian``, the identity for
+  a free translation) and the model error ``Q``: ``MODEL_TILT_ERROR`` of
   the predicted tilt change (the model is within 15 % on rotations) plus a floor, and
   ``MODEL_OFFSET_ERROR`` of the move for the offsets;
 * update with the frame ``z`` (``R`` = the scenario's vision noise): the usual gain; a lost
@@ -54,6 +55,9 @@ RELEASE_PROBE_MM = 1e-3
 #: A move that ends this far (mm) from the wall without touching it is a translation for
 #: every nearby state too: its Jacobian is the identity (no finite differences needed).
 FREE_GAP_MM = 1e-3
+#: Forward-difference steps of the Jacobian F (deg, deg, mm, mm).
+FD_STEPS = (1e-4, 1e-4, 1e-5, 1e-5)
+_EYE4 = np.eye(4)
 
 
 @dataclass
@@ -76,6 +80,7 @@ class PoseEstimator:
         self.frames = 0
         self.loaded = np.zeros(2)
         """The socket's elastic deflection (deg): the tilt change a release will undo."""
+        self._sigma, self._sigma_of = np.zeros(4), None
 
     def reset(self, frame: Pose) -> None:
         """Start from the first frame of an episode."""
@@ -91,11 +96,13 @@ class PoseEstimator:
 
     @property
     def sigma(self) -> np.ndarray:
-        """Standard deviations of the estimate, float [4] in pose order."""
-        return np.sqrt(np.clip(np.diag(self.p), 0.0, None))
-
-    def _f(self, x: np.ndarray, move: tuple[float, float]) -> np.ndarray:
-        return np.asarray(self.kinematics.predict(Pose(*x), move).pose, dtype=float)
+        """Standard deviations of the estimate, float [4] in pose order (read-only; kept
+        until ``p`` changes: the environment asks for it three times a step)."""
+        if self._sigma_of is not self.p:
+            sigma = np.sqrt(np.clip(np.diag(self.p), 0.0, None))
+            sigma.flags.writeable = False
+            self._sigma, self._sigma_of = sigma, self.p
+        return self._sigma
 
     def _release(self, move: tuple[float, float]) -> np.ndarray:
         """The tilt change (deg) the socket's spring-back adds at the start of ``move``:
@@ -123,33 +130,38 @@ class PoseEstimator:
     def update(self, move: tuple[float, float], frame: Pose | None) -> None:
         """Fold in one step: the shaft ``move`` (mm) made, then ``frame`` (None: lost)."""
         back = self._release(move)
-        start = self.x.copy()
-        start[:2] += back
-        motion = self.kinematics.predict(Pose(*start), move)
-        x_pred = np.asarray(motion.pose, dtype=float)
+        x = self.x
+        # Plain floats for the element-wise parts (the same IEEE operations as NumPy's,
+        # without its per-call cost on 4 numbers); the matrix products stay NumPy's (its
+        # BLAS rounds differently from a Python sum).
+        start = Pose(float(x[0]) + float(back[0]), float(x[1]) + float(back[1]), float(x[2]),
+                     float(x[3]))
+        motion = self.kinematics.predict(start, move)
+        x_pred = motion.pose
+        turned = (x_pred[0] - start[0], x_pred[1] - start[1])
         if motion.contact != "none":
-            self._load(x_pred[:2] - start[:2])
-        if motion.contact == "none" and self.kinematics.wall_gap_mm(motion.pose) > FREE_GAP_MM:
-            jac = np.eye(4)  # a free translation: the tilt stays, the offsets shift
-        else:
-            jac = np.empty((4, 4))
-            for j, h in enumerate((1e-4, 1e-4, 1e-5, 1e-5)):  # forward differences
-                dx = np.zeros(4)
-                dx[j] = h
-                jac[:, j] = (self._f(start + dx, move) - x_pred) / h
-        d_tilt = np.abs(x_pred[:2] - start[:2])
-        q_tilt = (MODEL_TILT_ERROR * d_tilt + MODEL_TILT_FLOOR_DEG
-                  + SPRINGBACK_ERROR * np.abs(back))
+            self._load(np.array(turned))
+        free = (motion.contact == "none"
+                and self.kinematics.wall_gap_mm(x_pred) > FREE_GAP_MM)
+        # (free: a translation; the tilt stays, the offsets shift, F is the identity)
+        q_tilt = [MODEL_TILT_ERROR * abs(d) + MODEL_TILT_FLOOR_DEG + SPRINGBACK_ERROR * abs(b)
+                  for d, b in zip(turned, (float(back[0]), float(back[1])), strict=True)]
         q_off = MODEL_OFFSET_ERROR * math.hypot(*move) + MODEL_OFFSET_FLOOR_MM
-        q = np.diag(np.concatenate([q_tilt ** 2, [q_off ** 2, q_off ** 2]]))
-        p_pred = jac @ self.p @ jac.T + q
+        # NumPy squares an array as x * x, Python's float ** 2 is libm's pow: as before.
+        q = np.diag([q_tilt[0] * q_tilt[0], q_tilt[1] * q_tilt[1], q_off ** 2, q_off ** 2])
+        if free:  # I P I' is P exactly: skip the products
+            p_pred = self.p + q
+        else:
+            jac = np.array(self.kinematics.fd_jacobian(start, move, x_pred, FD_STEPS))
+            p_pred = jac @ self.p @ jac.T + q
+        x_pred_a = np.array(x_pred)
         if frame is None:
-            self.x, self.p = x_pred, p_pred
+            self.x, self.p = x_pred_a, p_pred
             return
         gain = p_pred @ np.linalg.inv(p_pred + self._r)
-        self.x = x_pred + gain @ (np.asarray(frame, dtype=float) - x_pred)
-        self.p = (np.eye(4) - gain) @ p_pred
-        self.p = 0.5 * (self.p + self.p.T)
+        self.x = x_pred_a + gain @ (np.array(frame, dtype=float) - x_pred_a)
+        p_new = (_EYE4 - gain) @ p_pred
+        self.p = 0.5 * (p_new + p_new.T)
         self.frames += 1
 
 
