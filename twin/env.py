@@ -81,7 +81,7 @@ from twin.fmu import FMUError
 from twin.kinematics import Pose
 from twin.observation import OBS_BOUND, JointContext, ObservationLayout
 from twin.plant import FmuPlant, InProcessPlant, Plant, PlantOutputs
-from twin.rewards import Normalisation, RewardFn, get_reward, posture_loss
+from twin.rewards import Normalisation, RewardFn, get_reward
 from twin.scenario import Scenario, load_default_scenario, load_scenario
 
 log = logging.getLogger(__name__)
@@ -289,7 +289,7 @@ class BoltPostureEnv(gym.Env[np.ndarray, Any]):
             reward -= remaining * (1.0 + ep.move_cost)
         terminated = success or failure is not None
         truncated = not terminated and self._steps >= self.max_steps
-        info = self._info(out, failure=failure, success=success, accepted=accepted)
+        info = self._info(out, loss, failure=failure, success=success, accepted=accepted)
         return self._observe(), reward, terminated, truncated, info
 
     # ----------------------------------------------------------------- helpers
@@ -304,8 +304,7 @@ class BoltPostureEnv(gym.Env[np.ndarray, Any]):
         return applied
 
     def _loss(self, pose: BoltPose) -> float:
-        return float(posture_loss(pose.theta_yz_deg, pose.theta_xz_deg, pose.s_y_mm,
-                                  pose.s_x_mm, self._joints[self._index].norm))
+        return self._joints[self._index].norm.loss(pose[1], pose[0], pose[3], pose[2])
 
     def _within_tolerance(self, pose: Sequence[float]) -> bool:
         ep = self.scenario.episode
@@ -324,8 +323,10 @@ class BoltPostureEnv(gym.Env[np.ndarray, Any]):
 
     def socket_deflection_mm(self, out: PlantOutputs) -> float:
         """Lateral offset between the shaft and the head's displacement since reset."""
-        head = np.array(out.pose[2:]) - self._head0
-        return float(np.hypot(*(np.asarray(out.shaft_xy_mm) - head)))
+        pose, shaft, head0 = out.pose, out.shaft_xy_mm, self._head0
+        dx = shaft[0] - (pose[2] - float(head0[0]))
+        dy = shaft[1] - (pose[3] - float(head0[1]))
+        return float(np.hypot(dx, dy))  # NumPy's (libm's) hypot, as before
 
     def _failure(self, out: PlantOutputs) -> str | None:
         if out.wall_force_n > self.scenario.episode.jam_force_n:
@@ -343,19 +344,22 @@ class BoltPostureEnv(gym.Env[np.ndarray, Any]):
                         and bool(self.np_random.random() < sn.dropout_probability))
         if self.dropped:
             return self._frames[0]
-        sigma = np.array([sn.vision_noise_deg, sn.vision_noise_deg, sn.vision_noise_mm,
-                          sn.vision_noise_mm])
-        bias = np.array([sn.vision_bias_deg, sn.vision_bias_deg, sn.vision_bias_mm,
-                         sn.vision_bias_mm])
-        return Pose(*(float(v) for v in np.asarray(out.pose) + bias + sigma * noise))
+        sd, smm, bd, bmm = (sn.vision_noise_deg, sn.vision_noise_mm, sn.vision_bias_deg,
+                            sn.vision_bias_mm)
+        n = noise.tolist()
+        p = out.pose  # (pose + bias) + sigma * noise per component, as NumPy did it
+        return Pose(p[0] + bd + sd * n[0], p[1] + bd + sd * n[1], p[2] + bmm + smm * n[2],
+                    p[3] + bmm + smm * n[3])
 
     def _observe(self) -> np.ndarray:
         return self.layout.encode(self.context, list(self._frames), list(self._moves),
                                   self.estimator.pose, self.estimator.sigma)
 
-    def _info(self, out: PlantOutputs, **extra: Any) -> dict[str, Any]:
+    def _info(self, out: PlantOutputs, loss: float | None = None, **extra: Any
+              ) -> dict[str, Any]:
         info: dict[str, Any] = {
-            "pose": tuple(float(v) for v in out.pose), "loss": self._loss(out.pose),
+            "pose": tuple(float(v) for v in out.pose),
+            "loss": self._loss(out.pose) if loss is None else loss,
             "frame": tuple(self._frames[0]) if self._frames else None,
             "estimate": tuple(self.estimator.pose),
             "estimate_sd": tuple(float(v) for v in self.estimator.sigma),

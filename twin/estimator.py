@@ -92,7 +92,7 @@ class PoseEstimator:
     @property
     def pose(self) -> Pose:
         """The current estimate."""
-        return Pose(*(float(v) for v in self.x))
+        return Pose(*self.x.tolist())
 
     @property
     def sigma(self) -> np.ndarray:

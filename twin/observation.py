@@ -22,6 +22,7 @@ s_x, s_y`` throughout):
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Sequence
 from dataclasses import dataclass, fields
 
@@ -92,11 +93,16 @@ class JointContext:
     def encode(self) -> np.ndarray:
         """float [13]: clearance (mm), max tilt (deg), levers (mm), then the rest in units
         of max tilt or clearance (so ``decode`` inverts it)."""
+        return np.array(self._encoded)
+
+    @functools.cached_property
+    def _encoded(self) -> tuple[float, ...]:
+        """``encode()`` as floats, computed once (every observation carries it)."""
         t, c = self.max_tilt_deg, self.clearance_mm
-        return np.array([c, t, self.lever_mm, self.top_lever_mm, self.springback_deg / t,
-                         self.tilt_tol_deg / t, self.offset_tol_mm / c, self.max_move_mm / c,
-                         self.max_tilt_step_deg / t, self.noise_mm / c, self.noise_deg / t,
-                         self.wall_friction, self.servo_saturation_mm / c])
+        return (c, t, self.lever_mm, self.top_lever_mm, self.springback_deg / t,
+                self.tilt_tol_deg / t, self.offset_tol_mm / c, self.max_move_mm / c,
+                self.max_tilt_step_deg / t, self.noise_mm / c, self.noise_deg / t,
+                self.wall_friction, self.servo_saturation_mm / c)
 
     @classmethod
     def decode(cls, values: Sequence[float] | np.ndarray) -> JointContext:
@@ -170,20 +176,25 @@ class ObservationLayout:
             float, float]], estimate: Pose | None = None, estimate_sd: np.ndarray | None = None
                ) -> np.ndarray:
         """The vector, float32: ``frames`` / ``moves`` newest first (missing ones: zeros)."""
-        scales = context.pose_scales()
-        out = np.zeros(self.size)
+        # Plain floats, one array at the end: the same divisions as NumPy's element-wise
+        # ones, without a dozen small-array operations per step.
+        t, c = context.max_tilt_deg, context.clearance_mm
+        out: list[float] = []
         if self.estimate:
             if estimate is None or estimate_sd is None:
                 raise ValueError("ObservationLayout(estimate=True).encode needs the estimate")
-            out[0:4] = np.asarray(estimate) / scales
-            out[4:8] = np.asarray(estimate_sd) / scales
-        for k, frame in enumerate(frames[: self.history]):
-            out[self._frames_at + 4 * k: self._frames_at + 4 * k + 4] = np.asarray(frame) / scales
-        for k, move in enumerate(moves[: self.history]):
-            out[self._moves_at + 2 * k: self._moves_at + 2 * k + 2] = (np.asarray(move)
-                                                                       / context.max_move_mm)
-        out[self._context_at:] = context.encode()
-        return np.clip(out, -OBS_BOUND, OBS_BOUND).astype(np.float32)
+            for v in (estimate, estimate_sd):
+                out += (float(v[0]) / t, float(v[1]) / t, float(v[2]) / c, float(v[3]) / c)
+        for frame in frames[: self.history]:
+            out += (float(frame[0]) / t, float(frame[1]) / t, float(frame[2]) / c,
+                    float(frame[3]) / c)
+        out += [0.0] * (4 * (self.history - min(len(frames), self.history)))
+        m = context.max_move_mm
+        for move in moves[: self.history]:
+            out += (float(move[0]) / m, float(move[1]) / m)
+        out += [0.0] * (2 * (self.history - min(len(moves), self.history)))
+        out += context._encoded
+        return np.clip(np.array(out), -OBS_BOUND, OBS_BOUND).astype(np.float32)
 
     # ------------------------------------------------------------------ decoding
     def context(self, obs: np.ndarray) -> JointContext:

@@ -94,6 +94,14 @@ class Normalisation:
         raise ValueError(f"unknown reward normalisation {name!r}; expected 'paper' or "
                          f"'clearance'")
 
+    def loss(self, theta_yz_deg: float, theta_xz_deg: float, s_y_mm: float, s_x_mm: float
+             ) -> float:
+        """``posture_loss`` of one pose in plain floats (the environment's per-step path):
+        the same float, since NumPy's norm sums the four squares in order (tested)."""
+        a, b = theta_yz_deg / self.theta_max_deg, theta_xz_deg / self.theta_max_deg
+        c, d = s_y_mm / self.s_max_mm, s_x_mm / self.s_max_mm
+        return math.sqrt(((a * a + b * b) + c * c) + d * d)
+
     def error(self, theta_yz_deg: ArrayLike, theta_xz_deg: ArrayLike, s_y_mm: ArrayLike,
               s_x_mm: ArrayLike) -> np.ndarray:
         """``normalised_error`` with these scales; shape ``(..., 4)``."""

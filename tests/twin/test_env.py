@@ -287,3 +287,29 @@ def test_bad_arguments_get_clear_errors() -> None:
     with pytest.raises(ValueError, match="magnitude"):
         env.step({"path": 0, "magnitude": np.zeros(1)})
     assert Pose(*env.estimator.pose)  # still usable
+
+
+def test_the_observation_encodes_like_numpy_element_wise() -> None:
+    """``ObservationLayout.encode`` in plain floats: the reference is the NumPy
+    formulation it replaced (missing frames and moves are zeros)."""
+    from twin.observation import OBS_BOUND, ObservationLayout
+
+    env = BoltPostureEnv(plant="inprocess")
+    ctx, rng = env.context, np.random.default_rng(1)
+    scales = ctx.pose_scales()
+    for history, n_frames in ((1, 1), (3, 2), (3, 3), (2, 0)):
+        layout = ObservationLayout(history)
+        frames = [Pose(*rng.normal(0, 1, 4)) for _ in range(n_frames)]
+        moves = [tuple(rng.normal(0, 0.2, 2)) for _ in range(max(n_frames - 1, 0))]
+        est, sd = Pose(*rng.normal(0, 1, 4)), rng.uniform(0, 1, 4)
+        want = np.zeros(layout.size)
+        want[0:4], want[4:8] = np.asarray(est) / scales, sd / scales
+        for k, f in enumerate(frames):
+            want[8 + 4 * k: 12 + 4 * k] = np.asarray(f) / scales
+        for k, m in enumerate(moves):
+            at = 8 + 4 * history + 2 * k
+            want[at: at + 2] = np.asarray(m) / ctx.max_move_mm
+        want[8 + 6 * history:] = ctx.encode()
+        want = np.clip(want, -OBS_BOUND, OBS_BOUND).astype(np.float32)
+        got = layout.encode(ctx, frames, moves, est, sd)
+        assert got.dtype == np.float32 and np.array_equal(got, want)

@@ -29,6 +29,17 @@ GEO = JointGeometry.iso()  # M12, ISO 273 medium (13.5 mm), 20 mm plate
 # --- normalisation and loss -------------------------------------------------------------
 
 
+def test_the_scalar_loss_is_posture_loss_to_the_last_bit() -> None:
+    """``Normalisation.loss`` (the environment's per-step path) sums the squares in
+    NumPy's order: the same float as ``posture_loss``."""
+    rng = np.random.default_rng(0)
+    for norm in (Normalisation.paper(GEO), Normalisation.clearance(GEO)):
+        for _ in range(20_000):
+            v = rng.uniform(-1, 1, 4) * 10.0 ** rng.uniform(-5, 1, 4)
+            a, b, c, d = (float(x) for x in v)
+            assert norm.loss(a, b, c, d) == posture_loss(a, b, c, d, norm)
+
+
 def test_normalised_error_order_and_scale() -> None:
     err = normalised_error(1.0, -2.0, 0.3, -0.6, theta_max_deg=4.0, s_max_mm=0.75)
     assert err.shape == (4,)
