@@ -112,8 +112,12 @@ def limit_move(move: np.ndarray, max_move_mm: float, uniform: bool) -> np.ndarra
     move = np.asarray(move, dtype=float)
     if not uniform:
         return np.clip(move, -max_move_mm, max_move_mm)
-    peak = float(np.max(np.abs(move)))
-    return move * (max_move_mm / peak) if peak > max_move_mm else move
+    x, y = move.tolist()  # two numbers: Python's max and product, the same floats
+    peak = max(abs(x), abs(y))
+    if not peak > max_move_mm:
+        return move
+    scale = max_move_mm / peak
+    return np.array([x * scale, y * scale])
 
 
 def _lever_move(context: JointContext, dtheta_deg: float) -> float:

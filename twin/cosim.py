@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import ctypes
 import math
-from collections.abc import Iterator, Mapping, Sequence
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from contextlib import contextmanager
 from dataclasses import dataclass, field
 
@@ -169,6 +169,44 @@ class CoSimulation:
         refs = self._cached_refs(component, names, causality="input")
         with _annotate(component, self.time):
             self.components[component].write(refs, [float(v) for v in values.values()])
+
+    def input_writer(self, component: str, names: Sequence[str]
+                     ) -> Callable[[Sequence[float]], None]:
+        """``set_inputs`` with the names checked and resolved once: the callable writes
+        values in ``names``' order (the plant's per-step path)."""
+        names = tuple(names)
+        for name in names:
+            conn = self._driven.get((component, name))
+            if conn is not None:
+                raise ValueError(f"{component}.{name} is driven by {conn}; it cannot be set")
+        refs = self._cached_refs(component, names, causality="input")
+        fmu = self.components[component]
+
+        def write(values: Sequence[float]) -> None:
+            try:
+                fmu.write(refs, values)
+            except FMUCallError as exc:
+                if exc.component is None:
+                    exc.component, exc.time = component, self.time
+                raise
+
+        return write
+
+    def output_reader(self, component: str, names: Sequence[str]
+                      ) -> Callable[[], list[float]]:
+        """``outputs`` with the names checked and resolved once."""
+        refs = self._cached_refs(component, tuple(names))
+        fmu = self.components[component]
+
+        def read() -> list[float]:
+            try:
+                return list(fmu.read(refs))
+            except FMUCallError as exc:
+                if exc.component is None:
+                    exc.component, exc.time = component, self.time
+                raise
+
+        return read
 
     def outputs(self, component: str, names: Sequence[str]) -> list[float]:
         """Current values of Real variables of ``component`` (typically its outputs)."""

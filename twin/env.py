@@ -362,7 +362,7 @@ class BoltPostureEnv(gym.Env[np.ndarray, Any]):
             "loss": self._loss(out.pose) if loss is None else loss,
             "frame": tuple(self._frames[0]) if self._frames else None,
             "estimate": tuple(self.estimator.pose),
-            "estimate_sd": tuple(float(v) for v in self.estimator.sigma),
+            "estimate_sd": tuple(self.estimator.sigma.tolist()),
             "shaft_set_mm": tuple(float(v) for v in self._setpoint),
             "move_mm": self._moves[0] if self._moves else (0.0, 0.0),
             "shaft_mm": out.shaft_xy_mm, "wall_force_n": out.wall_force_n,

@@ -98,8 +98,9 @@ class PoseEstimator:
     def sigma(self) -> np.ndarray:
         """Standard deviations of the estimate, float [4] in pose order (read-only; kept
         until ``p`` changes: the environment asks for it three times a step)."""
-        if self._sigma_of is not self.p:
-            sigma = np.sqrt(np.clip(np.diag(self.p), 0.0, None))
+        if self._sigma_of is not self.p:  # sqrt(clip(diag(P), 0)), in floats
+            sigma = np.array([0.0 if v < 0.0 else math.sqrt(v)
+                              for v in self.p.diagonal().tolist()])
             sigma.flags.writeable = False
             self._sigma, self._sigma_of = sigma, self.p
         return self._sigma
@@ -107,8 +108,10 @@ class PoseEstimator:
     def _release(self, move: tuple[float, float]) -> np.ndarray:
         """The tilt change (deg) the socket's spring-back adds at the start of ``move``:
         its deflection if the move takes the bolt off the wall, else zeros."""
-        length = float(np.hypot(*move))
-        if not np.any(self.loaded) or length == 0.0:
+        if not self.loaded.any():
+            return np.zeros(2)
+        length = float(np.hypot(*move))  # NumPy's (libm's) hypot, as ever
+        if length == 0.0:
             return np.zeros(2)
         probe = (move[0] * RELEASE_PROBE_MM / length, move[1] * RELEASE_PROBE_MM / length)
         if self.kinematics.predict(Pose(*self.x), probe).contact != "none":

@@ -206,6 +206,12 @@ class FmuPlant:
         self._set = [self.servo.inputs[name] for name in ROLE_INPUTS["servo"]]
         self._bolt_out = [(name, self.bolt.outputs.get(name)) for name in ROLE_OUTPUTS["bolt"]]
         self._servo_out = [self.servo.outputs[name] for name in ROLE_OUTPUTS["servo"]]
+        # The per-step calls, resolved once.
+        self._write_set = self.sim.input_writer("servo", [m.variable for m in self._set])
+        self._read_bolt = self.sim.output_reader(
+            "bolt", [m.variable for _, m in self._bolt_out if m is not None])
+        self._read_servo = self.sim.output_reader("servo",
+                                                  [m.variable for m in self._servo_out])
 
     def _connections(self) -> list[Connection]:
         """servo -> bolt, and controller -> servo when there is a controller."""
@@ -261,18 +267,15 @@ class FmuPlant:
         return x, y
 
     def step(self, shaft_set_mm: tuple[float, float]) -> PlantOutputs:
-        self.sim.set_inputs("servo", {m.variable: m.scale * v
-                                      for m, v in zip(self._set, shaft_set_mm, strict=True)})
+        self._write_set([float(m.scale * v)
+                         for m, v in zip(self._set, shaft_set_mm, strict=True)])
         self.sim.advance(self.n)
         return self._outputs()
 
     def _outputs(self) -> PlantOutputs:
-        names = [m.variable for _, m in self._bolt_out if m is not None]
-        raw = iter(self.sim.outputs("bolt", names))
+        raw = iter(self._read_bolt())
         vals = [m.scale * next(raw) if m is not None else 0.0 for _, m in self._bolt_out]
-        x, y = (m.scale * v for m, v in zip(
-            self._servo_out, self.sim.outputs("servo", [m.variable for m in self._servo_out]),
-            strict=True))
+        x, y = (m.scale * v for m, v in zip(self._servo_out, self._read_servo(), strict=True))
         return PlantOutputs(BoltPose(*vals[:4]), (x, y), vals[4], vals[5], vals[6],
                             self.sim.time)
 
