@@ -108,7 +108,8 @@ class PoseEstimator:
     def _release(self, move: tuple[float, float]) -> np.ndarray:
         """The tilt change (deg) the socket's spring-back adds at the start of ``move``:
         its deflection if the move takes the bolt off the wall, else zeros."""
-        if not self.loaded.any():
+        loaded_x, loaded_y = self.loaded.tolist()
+        if loaded_x == 0.0 and loaded_y == 0.0:  # not np.any(loaded), cheaper
             return np.zeros(2)
         length = float(np.hypot(*move))  # NumPy's (libm's) hypot, as ever
         if length == 0.0:
