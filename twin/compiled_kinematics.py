@@ -95,6 +95,11 @@ class CompiledKinematics(JointKinematics):
                             ("_a", tuple(ctypes.addressof(b) for b in bufs))):
             object.__setattr__(self, name, value)
 
+    def __reduce__(self) -> tuple[type[CompiledKinematics], tuple[float, ...]]:
+        # pickles and copies as its fields (the ctypes buffers and library are rebuilt)
+        return type(self), (self.clearance_mm, self.lever_mm, self.top_lever_mm,
+                            self.friction, self.saturation_mm)
+
     def predict(self, pose: Pose, move: Vec2) -> Motion:
         pose_b, move_b, out_b = self._bufs[0], self._bufs[1], self._bufs[2]
         pose_b[:] = pose

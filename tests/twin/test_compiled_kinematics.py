@@ -4,7 +4,9 @@ same episodes through the environment."""
 
 from __future__ import annotations
 
+import copy
 import math
+import pickle
 import random
 from collections.abc import Iterator
 from pathlib import Path
@@ -73,6 +75,14 @@ def test_compiled_equals_the_reference_on_random_poses(
             assert (fast.fd_jacobian(pose, move, x_pred, FD_STEPS)
                     == ref.fd_jacobian(pose, move, x_pred, FD_STEPS))
     assert contacts == {"none", "bottom", "top"} and wedged > 0  # every branch exercised
+
+
+def test_it_pickles_and_copies_as_its_fields() -> None:
+    kin = CompiledKinematics(*JOINTS[0])
+    for other in (pickle.loads(pickle.dumps(kin)), copy.deepcopy(kin)):
+        assert type(other) is CompiledKinematics and other == kin
+        assert other.predict((0.5, 0.0, 0.0, 0.0), (0.3, 0.1)) == kin.predict(
+            (0.5, 0.0, 0.0, 0.0), (0.3, 0.1))
 
 
 def test_rotation_move_rejects_unknown_axes() -> None:
