@@ -3,6 +3,7 @@ training throughput on top of it.
 
     .venv/bin/python bench/twin_speed.py [--episodes 20] [--train-steps 20000]
                                          [--out bench/results/twin_speed.json]
+                                         [--clock wall|cpu]
 
 Both plants run the same episodes (same seeds, same policy) interleaved in one process,
 so the ratio is measured side by side. Three workloads: the prior-knowledge ``rule``
@@ -19,6 +20,10 @@ Training: ``bolttwin train`` (``agent.train.train``) with MAPPO on the default s
 ``train_env_steps_per_s`` is env steps over the training loop's wall time (prior training
 and worker start-up excluded, as ``bolttwin train`` prints it), ``train_agent_share`` the
 agent's part (PPO forward passes and updates). ``--train-steps 0`` skips it.
+
+``--clock cpu`` times the workloads by this process's CPU time instead of wall time: on a
+machine shared with other jobs it moves far less with their load (the figures then include
+about 1 us per timed call for reading that clock), for comparing commits side by side.
 """
 
 from __future__ import annotations
@@ -48,6 +53,11 @@ from twin.scenario import default_scenario_path
 OUT = Path(__file__).resolve().parent / "results" / "twin_speed.json"
 
 
+#: The workloads' clock: wall time, or the process's CPU time (``--clock cpu``).
+CLOCKS: dict[str, Callable[[], float]] = {"wall": time.perf_counter, "cpu": time.process_time}
+clock = CLOCKS["wall"]
+
+
 class Timers:
     """Accumulates wall time of wrapped callables by name."""
 
@@ -56,11 +66,11 @@ class Timers:
 
     def wrap(self, name: str, fn: Callable[..., Any]) -> Callable[..., Any]:
         def timed(*args: Any, **kwargs: Any) -> Any:
-            t0 = time.perf_counter()
+            t0 = clock()
             try:
                 return fn(*args, **kwargs)
             finally:
-                self.total[name] += time.perf_counter() - t0
+                self.total[name] += clock() - t0
 
         return timed
 
@@ -88,17 +98,17 @@ def run_episode(env: BoltPostureEnv, workload: str, seed: int, stats: dict[str, 
     rng = np.random.default_rng(seed)
     policy = policy_for(workload, env, rng)
     outside_steps = dict(timers.total)  # the layers count time inside env.step only
-    t0 = time.perf_counter()
+    t0 = clock()
     obs, _ = env.reset(seed=seed)
-    stats["reset_s"] += time.perf_counter() - t0
+    stats["reset_s"] += clock() - t0
     timers.total.clear()
     timers.total.update(outside_steps)
     stats["resets"] += 1
     while True:  # the env ends every episode
         action = policy(obs)
-        t0 = time.perf_counter()
+        t0 = clock()
         obs, _, terminated, truncated, info = env.step(action)
-        stats["step_s"] += time.perf_counter() - t0
+        stats["step_s"] += clock() - t0
         stats["steps"] += 1
         stats["success"] += info["success"]
         if terminated or truncated:
@@ -182,7 +192,11 @@ def main() -> None:
     parser.add_argument("--train-steps", type=int, default=20_000,
                         help="env steps of the training measurement (0: skip it)")
     parser.add_argument("--out", type=Path, default=OUT)
+    parser.add_argument("--clock", choices=tuple(CLOCKS), default="wall",
+                        help="time the workloads by wall time or by this process's CPU time")
     args = parser.parse_args()
+    global clock
+    clock = CLOCKS[args.clock]
     load_before = os.getloadavg()[0]
     results = {w: measure(w, args.episodes) for w in ("rule", "geometric", "random")}
     training = measure_training(args.train_steps) if args.train_steps > 0 else None
@@ -205,8 +219,10 @@ def main() -> None:
         "machine": {"cpu_count": os.cpu_count(), "python": platform.python_version(),
                     "platform": platform.platform(),
                     "load_average_1min": [load_before, os.getloadavg()[0]]},
+        "clock": args.clock,
         "command": f"python bench/twin_speed.py --episodes {args.episodes} "
-                   f"--train-steps {args.train_steps}",
+                   f"--train-steps {args.train_steps}"
+                   + ("" if args.clock == "wall" else f" --clock {args.clock}"),
     }
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps(summary, indent=2) + "\n")
