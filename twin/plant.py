@@ -206,8 +206,10 @@ class FmuPlant:
         self._set = [self.servo.inputs[name] for name in ROLE_INPUTS["servo"]]
         self._bolt_out = [(name, self.bolt.outputs.get(name)) for name in ROLE_OUTPUTS["bolt"]]
         self._servo_out = [self.servo.outputs[name] for name in ROLE_OUTPUTS["servo"]]
-        # The per-step calls, resolved once.
-        self._write_set = self.sim.input_writer("servo", [m.variable for m in self._set])
+        # The per-step calls, resolved once (with a controller FMU its connections drive
+        # the setpoints: step() then lets set_inputs refuse).
+        self._write_set = (self.sim.input_writer("servo", [m.variable for m in self._set])
+                           if self.controller is None else None)
         self._read_bolt = self.sim.output_reader(
             "bolt", [m.variable for _, m in self._bolt_out if m is not None])
         self._read_servo = self.sim.output_reader("servo",
@@ -267,8 +269,12 @@ class FmuPlant:
         return x, y
 
     def step(self, shaft_set_mm: tuple[float, float]) -> PlantOutputs:
-        self._write_set([float(m.scale * v)
-                         for m, v in zip(self._set, shaft_set_mm, strict=True)])
+        values = [float(m.scale * v) for m, v in zip(self._set, shaft_set_mm, strict=True)]
+        if self._write_set is None:
+            self.sim.set_inputs("servo", {m.variable: v
+                                          for m, v in zip(self._set, values, strict=True)})
+        else:
+            self._write_set(values)
         self.sim.advance(self.n)
         return self._outputs()
 
