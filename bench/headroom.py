@@ -2,7 +2,8 @@
 (default joint, vision noise on, true-state acceptance).
 
     .venv/bin/python bench/headroom.py [--episodes 1000] [--ppo-steps 20000]
-                                       [--ppo-episodes 400] [--no-ppo]
+                                       [--ppo-episodes 400] [--seeds 0] [--variants ...]
+                                       [--no-ppo] [--out bench/results/headroom.json]
 
 Every figure is played on tuning episodes (seeds ``TUNING_SEED_BASE + j``), disjoint from
 the training seeds and from the held-out episodes that judge the learners
@@ -23,8 +24,9 @@ the training seeds and from the held-out episodes that judge the learners
 3. **PPO variants** (``--no-ppo`` skips them): the model-driven MAPPO as shipped and with
    the levers a residual policy offers: less exploration noise, a cost of one per move
    (the return is then minus the moves), four times the batch. Each trains ``--ppo-steps``
-   (2 envs, in-process plant) and its deterministic policy plays ``--ppo-episodes`` of the
-   tuning episodes, paired with the shipped controller.
+   (2 envs, in-process plant) per seed of ``--seeds`` and its deterministic policy plays
+   ``--ppo-episodes`` of the tuning episodes, paired with the shipped controller (over
+   several seeds: each episode's moves averaged over the seeds, then paired).
 
 Writes ``bench/results/headroom.json`` and prints tables; finished PPO runs in
 ``runs/bench-headroom/`` are read back, not retrained.
@@ -175,7 +177,8 @@ def r2(features: np.ndarray, target: np.ndarray, seed: int = 0, iters: int = 300
 
 
 # --------------------------------------------------------------------------- PPO
-def ppo_variant(name: str, changes: dict[str, Any], steps: int) -> tuple[Path, str]:
+def ppo_variant(name: str, changes: dict[str, Any], steps: int, seed: int
+                ) -> tuple[Path, str]:
     """Train (or read back) ``mappo`` with ``changes``; returns its run folder and algo."""
     from agent import mappo
     from agent.train import train
@@ -185,9 +188,9 @@ def ppo_variant(name: str, changes: dict[str, Any], steps: int) -> tuple[Path, s
     ppo = dataclasses.replace(base.ppo, **changes.pop("ppo", {}))
     algo = f"headroom_{name}"
     mappo.ALGORITHMS.setdefault(algo, dataclasses.replace(base, name=algo, ppo=ppo, **changes))
-    run_dir = RUNS / f"{name}-{steps}"
+    run_dir = RUNS / f"{name}-{steps}-s{seed}"
     if not (run_dir / "model.pt").exists() or (run_dir / "checkpoint.pt").exists():
-        train(SCENARIO, algo, steps, seed=0, run_dir=run_dir, num_envs=2, plant="inprocess",
+        train(SCENARIO, algo, steps, seed=seed, run_dir=run_dir, num_envs=2, plant="inprocess",
               eval_every=steps, eval_episodes=1, progress=False,
               resume=(run_dir / "checkpoint.pt").exists())
     return run_dir, algo
@@ -209,6 +212,32 @@ def ppo_act(run_dir: Path) -> Act:
     return lambda obs, info: agent.act(obs, deterministic=True)
 
 
+def ppo_result(env: Any, name: str, args: argparse.Namespace, base: np.ndarray
+               ) -> dict[str, Any]:
+    """One PPO variant over ``args.seeds``: per seed and over the seeds (moves averaged over
+    the seeds per episode, then paired with the controller's)."""
+    per_seed, moves, success = {}, [], []
+    for seed in args.seeds:
+        run_dir, _ = ppo_variant(name, PPO_VARIANTS[name], args.ppo_steps, seed)
+        m, ok = play(env, ppo_act(run_dir), args.ppo_episodes)
+        per_seed[seed] = {**paired(m, ok, base), **training_diagnostics(run_dir)}
+        moves.append(m)
+        success.append(ok)
+        r = per_seed[seed]
+        print(f"PPO {name:12s} seed {seed} {r['success_rate']:7.1%} {r['mean_moves']:6.2f} "
+              f"{r['moves_minus_geometric']:+7.2f} +/- {r['paired_se']:.2f}  critic EV "
+              f"{r['explained_variance']:.2f}, training episodes "
+              f"{r['train_episode_moves']:.2f} moves", flush=True)
+    overall = paired(np.mean(moves, axis=0), np.mean(success, axis=0), base)
+    keys = ("explained_variance", "train_episode_moves")
+    result = {**overall, **{k: float(np.mean([r[k] for r in per_seed.values()])) for k in keys},
+              "changes": PPO_VARIANTS[name], "per_seed": per_seed}
+    if len(args.seeds) > 1:
+        print(f"PPO {name:12s} {len(args.seeds)} seeds {overall['mean_moves']:6.2f} "
+              f"{overall['moves_minus_geometric']:+7.2f} +/- {overall['paired_se']:.2f}")
+    return result
+
+
 # --------------------------------------------------------------------------- main
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
@@ -217,7 +246,11 @@ def main() -> None:
     parser.add_argument("--critic-episodes", type=int, default=1500)
     parser.add_argument("--ppo-steps", type=int, default=20_000)
     parser.add_argument("--ppo-episodes", type=int, default=400)
+    parser.add_argument("--seeds", type=int, nargs="+", default=[0])
+    parser.add_argument("--variants", nargs="+", choices=list(PPO_VARIANTS),
+                        default=list(PPO_VARIANTS))
     parser.add_argument("--no-ppo", action="store_true")
+    parser.add_argument("--out", type=Path, default=OUT)
     args = parser.parse_args()
     env = _env()
     sequences: Counter[str] = Counter()
@@ -246,20 +279,14 @@ def main() -> None:
 
     ppo: dict[str, Any] = {}
     if not args.no_ppo:
-        for name, changes in PPO_VARIANTS.items():
-            run_dir, _ = ppo_variant(name, changes, args.ppo_steps)
-            result = paired(*play(env, ppo_act(run_dir), args.ppo_episodes), base)
-            ppo[name] = {**result, **training_diagnostics(run_dir), "changes": changes}
-            print(f"PPO {name:12s} {result['success_rate']:7.1%} {result['mean_moves']:6.2f} "
-                  f"{result['moves_minus_geometric']:+7.2f} +/- {result['paired_se']:.2f}  "
-                  f"critic EV {ppo[name]['explained_variance']:.2f}, training episodes "
-                  f"{ppo[name]['train_episode_moves']:.2f} moves", flush=True)
+        for name in args.variants:
+            ppo[name] = ppo_result(env, name, args, base)
     out = {"episodes": args.episodes, "tuning_seed_base": TUNING_SEED_BASE,
            "controllers": variants, "geometric_sequences": common, "critic": critic, "ppo": ppo,
            "ppo_steps": args.ppo_steps, "ppo_episodes": args.ppo_episodes,
-           "command": "python bench/headroom.py"}
-    OUT.parent.mkdir(parents=True, exist_ok=True)
-    OUT.write_text(json.dumps(out, indent=2) + "\n")
+           "seeds": args.seeds, "command": "python bench/headroom.py"}
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    args.out.write_text(json.dumps(out, indent=2) + "\n")
 
 
 if __name__ == "__main__":
