@@ -46,7 +46,8 @@ def add_train_parser(subparsers: Any) -> argparse.ArgumentParser:
     p.add_argument("--scenario", nargs="+", required=True,
                    help="scenario YAML file(s) or a quoted glob: one policy for all")
     p.add_argument("--algo", required=True, help=f"algorithm: {ALGO_NAMES}")
-    p.add_argument("--steps", type=int, default=200_000, help="environment steps in total")
+    p.add_argument("--steps", type=int, default=200_000,
+                   help="environment steps in total, rounded up to whole rollouts (1024)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--envs", type=int, default=8, help="parallel envs (a process or actor each)")
     p.add_argument("--run-dir", type=Path, default=None,

@@ -38,6 +38,8 @@ import argparse
 import dataclasses
 import json
 import math
+import shlex
+import sys
 from collections import Counter
 from collections.abc import Callable
 from pathlib import Path
@@ -54,6 +56,8 @@ SCENARIO = ROOT / "scenarios" / "default.yaml"
 TUNING_SEED_BASE = 7000
 #: Exploration noise of the residual policy (std, share of full scale) for the critic data.
 EXPLORATION_STD = 0.05
+#: Fewer steps than this of critic data and the MLP overfits (R^2 can go negative).
+MIN_CRITIC_STEPS = 2000
 #: PPO variants: name -> changes to ``mappo`` (AlgoConfig fields; "ppo": PPOConfig fields).
 PPO_VARIANTS: dict[str, dict[str, Any]] = {
     "mappo": {},
@@ -241,17 +245,27 @@ def ppo_result(env: Any, name: str, args: argparse.Namespace, base: np.ndarray
 # --------------------------------------------------------------------------- main
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    parser.add_argument("--episodes", type=int, default=1000)
-    parser.add_argument("--gains", type=float, nargs="+", default=[0.9, 0.8])
-    parser.add_argument("--critic-episodes", type=int, default=1500)
-    parser.add_argument("--ppo-steps", type=int, default=20_000)
-    parser.add_argument("--ppo-episodes", type=int, default=400)
-    parser.add_argument("--seeds", type=int, nargs="+", default=[0])
+    parser.add_argument("--episodes", type=int, default=1000,
+                        help="tuning episodes per controller variant")
+    parser.add_argument("--gains", type=float, nargs="+", default=[0.9, 0.8],
+                        help="factors the controller's rotations are shortened by")
+    parser.add_argument("--critic-episodes", type=int, default=1500,
+                        help="episodes of data for the critic's R^2 (a few hundred at least)")
+    parser.add_argument("--ppo-steps", type=int, default=20_000,
+                        help="env steps each PPO variant trains per seed")
+    parser.add_argument("--ppo-episodes", type=int, default=400,
+                        help="tuning episodes each trained variant plays (<= --episodes)")
+    parser.add_argument("--seeds", type=int, nargs="+", default=[0],
+                        help="training seeds of each PPO variant")
     parser.add_argument("--variants", nargs="+", choices=list(PPO_VARIANTS),
-                        default=list(PPO_VARIANTS))
-    parser.add_argument("--no-ppo", action="store_true")
-    parser.add_argument("--out", type=Path, default=OUT)
+                        default=list(PPO_VARIANTS), help="PPO variants to train")
+    parser.add_argument("--no-ppo", action="store_true", help="skip the PPO variants")
+    parser.add_argument("--out", type=Path, default=OUT,
+                        help="result file (default: the committed bench/results/headroom.json)")
     args = parser.parse_args()
+    if not 0 < args.ppo_episodes <= args.episodes:
+        parser.error(f"--ppo-episodes = {args.ppo_episodes}: expected 1..--episodes "
+                     f"({args.episodes}): the variants are paired with the controller")
     env = _env()
     sequences: Counter[str] = Counter()
     base, base_ok = play(env, controller(env), args.episodes, sequences)
@@ -276,6 +290,9 @@ def main() -> None:
     print(f"moves to go, R^2 of a critic: observation {critic['r2_observation']:.2f}, "
           f"+ true state {critic['r2_observation_and_true_state']:.2f} "
           f"({critic['steps']} steps)")
+    if critic["steps"] < MIN_CRITIC_STEPS:
+        print(f"  (only {critic['steps']} steps: the fit overfits below about "
+              f"{MIN_CRITIC_STEPS}; R^2 < 0 then means too little data, not a finding)")
 
     ppo: dict[str, Any] = {}
     if not args.no_ppo:
@@ -284,7 +301,7 @@ def main() -> None:
     out = {"episodes": args.episodes, "tuning_seed_base": TUNING_SEED_BASE,
            "controllers": variants, "geometric_sequences": common, "critic": critic, "ppo": ppo,
            "ppo_steps": args.ppo_steps, "ppo_episodes": args.ppo_episodes,
-           "seeds": args.seeds, "command": "python bench/headroom.py"}
+           "seeds": args.seeds, "command": shlex.join(["python", *sys.argv])}
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps(out, indent=2) + "\n")
 

@@ -16,6 +16,8 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
+import shlex
+import sys
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -44,7 +46,7 @@ def main() -> None:
 
     out: dict[str, object] = {"steps": args.steps, "seed": args.seed,
                               "eval_episodes": args.eval_episodes, "variants": {},
-                              "command": "python bench/move_cost.py"}
+                              "command": shlex.join(["python", *sys.argv])}
     for cost in args.costs:
         name = variant(cost)
         run_dir = RUNS / f"{name}-s{args.seed}-{args.steps}"

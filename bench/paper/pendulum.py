@@ -23,6 +23,8 @@ from __future__ import annotations
 
 import argparse
 import json
+import shlex
+import sys
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -241,7 +243,7 @@ def main() -> None:
             print(f"running {method} seed {seed} ...", flush=True)
             done.append(run(method, seed, args.eval_every, args.final_episodes))
             result = {"runs": done, "summary": summarise(done), "threshold": THRESHOLD,
-                      "command": "python bench/paper/pendulum.py"}
+                      "command": shlex.join(["python", *sys.argv])}
             args.out.parent.mkdir(parents=True, exist_ok=True)
             tmp = args.out.with_suffix(".tmp")
             tmp.write_text(json.dumps(result, indent=2) + "\n")
