@@ -9,7 +9,9 @@ couple of microseconds instead of 0.3-1 ms of Python (several hundred forward-mo
 in the Newton inverse and the estimator's Jacobian).
 
 ``kinematics(...)`` gives the compiled model where the library is built (``make fmus``)
-and the Python one where it is not; both give the same results.
+and loads, and the Python one elsewhere (with one warning saying why, unless the Python
+model was asked for): both give the same results. The C code follows CPython 3.11's
+``math.hypot`` (3.12 changed its algorithm), so other Python versions use the reference.
 """
 
 from __future__ import annotations
@@ -17,7 +19,10 @@ from __future__ import annotations
 import ctypes
 import functools
 import os
+import sys
+import warnings
 from pathlib import Path
+from typing import Any
 
 from twin.kinematics import TRANSLATION_MARGIN_MM, JointKinematics, Motion, Pose, Vec2
 
@@ -50,14 +55,37 @@ def library_path() -> Path | None:
     return built
 
 
+#: The Python whose ``math.hypot`` the C code reproduces bit for bit.
+_PYTHON = (3, 11)
+
+
+def _fallback(reason: str) -> None:
+    warnings.warn(f"compiled joint model not used ({reason}); the Python reference runs "
+                  "instead (same results, slower)", RuntimeWarning, stacklevel=3)
+
+
 @functools.cache
 def _library() -> ctypes.CDLL | None:
-    path = library_path()
-    if path is None or os.environ.get(ENV_PYTHON_ONLY) == "1":
+    """The loaded library, or None (with one warning) where it cannot be used."""
+    if os.environ.get(ENV_PYTHON_ONLY) == "1":
         return None
-    lib = ctypes.CDLL(str(path))
-    lib.jk_abi_version.restype = ctypes.c_int
-    if lib.jk_abi_version() != _ABI_VERSION:
+    if sys.version_info[:2] != _PYTHON:
+        _fallback(f"Python {sys.version_info[0]}.{sys.version_info[1]}: its math.hypot "
+                  f"differs from the {_PYTHON[0]}.{_PYTHON[1]} one the C code follows")
+        return None
+    path = library_path()
+    if path is None:
+        _fallback(f"{LIBRARY} is not built or older than {_SOURCES}: run `make fmus`")
+        return None
+    try:
+        lib = ctypes.CDLL(str(path))
+        lib.jk_abi_version.restype = ctypes.c_int
+        version = lib.jk_abi_version()
+    except (OSError, AttributeError) as exc:  # corrupt, foreign platform, not ours
+        _fallback(f"{path} does not load: {exc}")
+        return None
+    if version != _ABI_VERSION:
+        _fallback(f"{path} has ABI version {version}, expected {_ABI_VERSION}: rebuild it")
         return None
     d, p, i = ctypes.c_double, ctypes.c_void_p, ctypes.c_int
     for name, args, res in (("jk_predict", [p] * 4, i), ("jk_wall_gap", [p, p], d),
@@ -95,9 +123,9 @@ class CompiledKinematics(JointKinematics):
                             ("_a", tuple(ctypes.addressof(b) for b in bufs))):
             object.__setattr__(self, name, value)
 
-    def __reduce__(self) -> tuple[type[CompiledKinematics], tuple[float, ...]]:
-        # pickles and copies as its fields (the ctypes buffers and library are rebuilt)
-        return type(self), (self.clearance_mm, self.lever_mm, self.top_lever_mm,
+    def __reduce__(self) -> tuple[Any, tuple[float, ...]]:
+        # pickles and copies as its fields; the receiving process picks compiled or Python
+        return kinematics, (self.clearance_mm, self.lever_mm, self.top_lever_mm,
                             self.friction, self.saturation_mm)
 
     def predict(self, pose: Pose, move: Vec2) -> Motion:

@@ -116,6 +116,11 @@ FMI2_Export fmi2Status fmi2SetDebugLogging(fmi2Component comp, fmi2Boolean loggi
     Fmi2Instance *fmu = comp;
     size_t i;
     if (!allowed(fmu, "fmi2SetDebugLogging", ALIVE)) return refused(fmu);
+    if (nCategories > 0 && categories == NULL) {
+        fmi2_log(fmu, fmi2Error, "fmi2SetDebugLogging: %u categories but no array",
+                 (unsigned)nCategories);
+        return fmi2Error;
+    }
     for (i = 0; i < nCategories; i++) {
         if (!known_category(categories[i])) {
             fmi2_log(fmu, fmi2Error, "fmi2SetDebugLogging: unknown log category '%s'",
@@ -421,6 +426,10 @@ FMI2_Export fmi2Status fmi2SerializedFMUstateSize(fmi2Component comp, fmi2FMUsta
     if (fmi2_model.state_tag == NULL)
         return unsupported(fmu, "fmi2SerializedFMUstateSize", "canSerializeFMUstate=false");
     if (!allowed(fmu, "fmi2SerializedFMUstateSize", ALIVE)) return refused(fmu);
+    if (size == NULL) {
+        fmi2_log(fmu, fmi2Error, "fmi2SerializedFMUstateSize: size is NULL");
+        return fmi2Error;
+    }
     *size = serialized_size();
     return fmi2OK;
 }
@@ -448,14 +457,27 @@ FMI2_Export fmi2Status fmi2DeSerializeFMUstate(fmi2Component comp,
                                                fmi2FMUstate *FMUstate) {
     Fmi2Instance *fmu = comp;
     StateHeader h, want;
+    Fmi2LifeCycle life;
     if (fmi2_model.state_tag == NULL)
         return unsupported(fmu, "fmi2DeSerializeFMUstate", "canSerializeFMUstate=false");
     if (!allowed(fmu, "fmi2DeSerializeFMUstate", ALIVE)) return refused(fmu);
+    if (FMUstate == NULL || serializedState == NULL) {
+        fmi2_log(fmu, fmi2Error, "fmi2DeSerializeFMUstate: the bytes or the state is NULL");
+        return fmi2Error;
+    }
     want = state_header();
     if (size >= sizeof h) memcpy(&h, serializedState, sizeof h);
     if (size != serialized_size() || memcmp(&h, &want, sizeof h) != 0) {
         fmi2_log(fmu, fmi2Error, "fmi2DeSerializeFMUstate: not a %s state of this version",
                  fmi2_model.identifier);
+        return fmi2Error;
+    }
+    memcpy(&life, serializedState + sizeof h, sizeof life);
+    /* a state is only ever taken in a usable mode at a finite time: anything else is not
+     * one of ours (and an out-of-range mode would index past the mode names) */
+    if (life.mode < FMI2_INSTANTIATED || life.mode > FMI2_TERMINATED || !isfinite(life.time)) {
+        fmi2_log(fmu, fmi2Error, "fmi2DeSerializeFMUstate: corrupt state (mode %d, time %g)",
+                 life.mode, life.time);
         return fmi2Error;
     }
     if (*FMUstate == NULL) *FMUstate = fmu->cb.allocateMemory(1, snapshot_size());

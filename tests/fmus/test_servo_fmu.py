@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import importlib.util
 import math
+import struct
 import subprocess
 import sys
 import zipfile
@@ -201,6 +202,13 @@ def test_serialized_state_round_trips(servo_fmu_path: Path, tmp_path: Path) -> N
     slave.freeFMUstate(restored)
     with pytest.raises(FMICallException):
         slave.deSerializeFMUstate(b"x" * len(blob))  # not a ServoXY state
+    # a ServoXY header over a corrupt life cycle (16-byte header, then int mode, double
+    # time): refused, not restored (an out-of-range mode once crashed the next call)
+    for offset, value in ((16, struct.pack("<i", 100_000_000)), (16, struct.pack("<i", 4)),
+                          (24, struct.pack("<d", math.nan))):
+        bad = blob[:offset] + value + blob[offset + len(value):]
+        with pytest.raises(FMICallException):
+            slave.deSerializeFMUstate(bad)
     slave.terminate()
     slave.freeInstance()
     assert again == expected

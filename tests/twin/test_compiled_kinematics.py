@@ -8,6 +8,7 @@ import copy
 import math
 import pickle
 import random
+import warnings
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -59,7 +60,7 @@ def test_compiled_equals_the_reference_on_random_poses(
         joint: tuple[float, float, float, float, float]) -> None:
     ref, fast = JointKinematics(*joint), CompiledKinematics(*joint)
     contacts, wedged = set(), 0
-    for i, (pose, move, dtheta, offset) in enumerate(random_cases(ref, seed=len(joint))):
+    for i, (pose, move, dtheta, offset) in enumerate(random_cases(ref, seed=JOINTS.index(joint))):
         want, got = ref.predict(pose, move), fast.predict(pose, move)
         assert got == want, (pose, move)  # exactly the same floats, contact and wedge
         contacts.add(want.contact)
@@ -83,6 +84,41 @@ def test_it_pickles_and_copies_as_its_fields() -> None:
         assert type(other) is CompiledKinematics and other == kin
         assert other.predict((0.5, 0.0, 0.0, 0.0), (0.3, 0.1)) == kin.predict(
             (0.5, 0.0, 0.0, 0.0), (0.3, 0.1))
+
+
+@pytest.mark.parametrize("content", [b"not a shared library", b""])
+def test_a_broken_library_falls_back_to_the_reference_with_a_warning(
+        content: bytes, tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    broken = tmp_path / "joint_kinematics.so"
+    broken.write_bytes(content)
+    monkeypatch.setattr(compiled_kinematics, "library_path", lambda: broken)
+    compiled_kinematics._library.cache_clear()
+    kinematics.cache_clear()
+    try:
+        with pytest.warns(RuntimeWarning, match="does not load.*Python reference"):
+            assert not compiled_kinematics.available()
+        assert type(kinematics(*JOINTS[0])) is JointKinematics
+    finally:
+        compiled_kinematics._library.cache_clear()
+        kinematics.cache_clear()
+
+
+def test_the_python_model_on_request_and_on_another_python(
+        monkeypatch: pytest.MonkeyPatch) -> None:
+    compiled_kinematics._library.cache_clear()
+    try:
+        monkeypatch.setenv(compiled_kinematics.ENV_PYTHON_ONLY, "1")
+        with warnings.catch_warnings():
+            warnings.simplefilter("error")  # asked for: no warning
+            assert not compiled_kinematics.available()
+        monkeypatch.delenv(compiled_kinematics.ENV_PYTHON_ONLY)
+        compiled_kinematics._library.cache_clear()
+        monkeypatch.setattr(compiled_kinematics, "_PYTHON", (3, 99))
+        with pytest.warns(RuntimeWarning, match="math.hypot"):
+            assert not compiled_kinematics.available()
+    finally:
+        compiled_kinematics._library.cache_clear()
+        kinematics.cache_clear()
 
 
 def test_rotation_move_rejects_unknown_axes() -> None:
