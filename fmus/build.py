@@ -152,7 +152,14 @@ def build_contact_library(target: Path = CONTACT_LIBRARY) -> Path:
 def build_kinematics_library(target: Path = KINEMATICS_LIBRARY) -> Path:
     """``joint_kinematics.so``: the environment's compiled joint model (C, ctypes; not part
     of an FMU: ``twin.compiled_kinematics`` loads it from ``build/kinematics``)."""
-    return _build_library(KINEMATICS_SOURCES, target, "joint_kinematics")
+    library = _build_library(KINEMATICS_SOURCES, target, "joint_kinematics")
+    # The digest of the sources it was built from, which the loader compares (file times
+    # survive neither copies nor caches).
+    sys.path.insert(0, str(REPO_DIR))
+    from twin.compiled_kinematics import sources_digest
+
+    library.with_name(library.name + ".sources").write_text(sources_digest() + "\n")
+    return library
 
 
 def build_servo(out_dir: Path) -> Path:

@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import ctypes
 import functools
+import hashlib
 import os
 import sys
 import warnings
@@ -43,16 +44,25 @@ class _CJoint(ctypes.Structure):
         "clearance_mm", "lever_mm", "top_lever_mm", "friction", "saturation_mm")]
 
 
+def sources_digest(folder: Path = _SOURCES) -> str:
+    """SHA-256 of the library's sources (names and bytes): ``fmus/build.py`` writes it
+    beside the library (``<library>.sources``), so a library built from other sources is
+    recognised whatever its file times (copies, caches)."""
+    h = hashlib.sha256()
+    for f in sorted(folder.iterdir()):
+        if f.suffix in (".c", ".h", ".txt"):
+            h.update(f.name.encode() + b"\0" + f.read_bytes() + b"\0")
+    return h.hexdigest()
+
+
 def library_path() -> Path | None:
     """The built library (``build/kinematics``, by ``fmus/build.py``), or None where it is
-    missing or older than its sources."""
+    missing or was built from other sources than these."""
     built = _HERE.parent / "build" / "kinematics" / LIBRARY
-    if not built.is_file():
+    stamp = built.with_name(built.name + ".sources")
+    if not (built.is_file() and stamp.is_file()):
         return None
-    if any(f.stat().st_mtime > built.stat().st_mtime for f in _SOURCES.glob("*")
-           if f.suffix in (".c", ".h", ".txt")):
-        return None
-    return built
+    return built if stamp.read_text().strip() == sources_digest() else None
 
 
 #: The Python whose ``math.hypot`` the C code reproduces bit for bit.
@@ -75,7 +85,7 @@ def _library() -> ctypes.CDLL | None:
         return None
     path = library_path()
     if path is None:
-        _fallback(f"{LIBRARY} is not built or older than {_SOURCES}: run `make fmus`")
+        _fallback(f"{LIBRARY} is not built from the sources in {_SOURCES}: run `make fmus`")
         return None
     try:
         lib = ctypes.CDLL(str(path))
@@ -183,4 +193,4 @@ def kinematics(clearance_mm: float, lever_mm: float, top_lever_mm: float,
     return cls(clearance_mm, lever_mm, top_lever_mm, friction, saturation_mm)
 
 
-__all__ = ["CompiledKinematics", "available", "kinematics", "library_path"]
+__all__ = ["CompiledKinematics", "available", "kinematics", "library_path", "sources_digest"]

@@ -103,6 +103,21 @@ def test_a_broken_library_falls_back_to_the_reference_with_a_warning(
         kinematics.cache_clear()
 
 
+def test_a_library_built_from_other_sources_is_not_used(
+        monkeypatch: pytest.MonkeyPatch) -> None:
+    # the sources' digest beside the library decides, not file times
+    assert library_path() is not None
+    monkeypatch.setattr(compiled_kinematics, "sources_digest", lambda: "0" * 64)
+    assert library_path() is None
+    compiled_kinematics._library.cache_clear()
+    try:
+        with pytest.warns(RuntimeWarning, match="not built from the sources"):
+            assert not compiled_kinematics.available()
+    finally:
+        compiled_kinematics._library.cache_clear()
+        kinematics.cache_clear()
+
+
 def test_the_python_model_on_request_and_on_another_python(
         monkeypatch: pytest.MonkeyPatch) -> None:
     compiled_kinematics._library.cache_clear()
