@@ -20,7 +20,11 @@ the training seeds and from the held-out episodes that judge the learners
    critic, 64-64 tanh) on what the policy observes, and on that plus the true state (pose,
    socket deflection, wall force), from the controller's episodes with a residual policy's
    exploration noise. R^2 on held-back steps: the share of the return's spread that any
-   value function, privileged or not, could take out of PPO's advantages.
+   value function, privileged or not, could take out of PPO's advantages. From the same
+   steps, the joint model's error on each rotation (true tilt after it minus the tilt the
+   model predicts from the estimate) regressed the same way: how much of it a learned
+   correction of the model could remove, from what the station sees or given the true
+   state.
 3. **PPO variants** (``--no-ppo`` skips them): the model-driven MAPPO as shipped and with
    the levers a residual policy offers: less exploration noise, a cost of one per move
    (the return is then minus the moves), four times the batch. Each trains ``--ppo-steps``
@@ -126,23 +130,30 @@ def paired(moves: np.ndarray, success: np.ndarray, base: np.ndarray) -> dict[str
 
 # --------------------------------------------------------------------------- critic
 def critic_data(env: Any, episodes: int, seed: int = 0
-                ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+                ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Observations, true-state features and moves to go per step of the controller with
-    exploration noise on its magnitudes (episodes after the tuning ones)."""
+    exploration noise on its magnitudes (episodes after the tuning ones), and per rotation
+    the joint model's error: [step index, shaft move (2), true tilt after minus the tilt
+    the model predicts from the estimate (2)]."""
+    from twin.actions import ROTATE, shaft_move
     from twin.controllers import geometric_action
 
     rng = np.random.default_rng(seed)
     layout = env.unwrapped.layout
-    obs_rows, state_rows, to_go = [], [], []
+    obs_rows, state_rows, to_go, rotations = [], [], [], []
     for j in range(episodes):
         obs, info = env.reset(seed=TUNING_SEED_BASE + 100_000 + j)
         context = layout.context(obs)
         scale = np.array([context.max_tilt_deg] * 2 + [context.clearance_mm] * 2)
         start, done = len(obs_rows), False
+        kin = context.kinematics()
         while not done:
-            action = geometric_action(layout.best_estimate(obs, context), context)
+            estimate = layout.best_estimate(obs, context)
+            action = geometric_action(estimate, context)
             noise = rng.normal(0.0, EXPLORATION_STD, 2)
             action["magnitude"] = np.clip(action["magnitude"] + noise, -1, 1).astype(np.float32)
+            move = shaft_move(action, "tree", estimate, context)
+            predicted = kin.predict(estimate, (float(move[0]), float(move[1]))).pose
             pose = np.asarray(info["pose"], dtype=float)
             deflection = (np.asarray(info["shaft_mm"]) - pose[2:]) / context.clearance_mm
             obs_rows.append(np.asarray(obs, dtype=float))
@@ -150,13 +161,18 @@ def critic_data(env: Any, episodes: int, seed: int = 0
                                               [info["wall_force_n"] / 60.0]]))
             obs, _, terminated, truncated, info = env.step(action)
             done = terminated or truncated
+            if action["path"] == ROTATE:
+                error = np.asarray(info["pose"][:2]) - np.asarray(predicted[:2])
+                rotations.append([len(obs_rows) - 1, *move, *error])
         n = len(obs_rows) - start
         to_go += list(range(n, 0, -1))
-    return np.array(obs_rows), np.array(state_rows), np.array(to_go, dtype=float)
+    return (np.array(obs_rows), np.array(state_rows), np.array(to_go, dtype=float),
+            np.array(rotations))
 
 
 def r2(features: np.ndarray, target: np.ndarray, seed: int = 0, iters: int = 3000) -> float:
-    """R^2 on a held-back fifth of an MLP (64-64 tanh, PPO's critic) fit to ``target``."""
+    """R^2 on a held-back fifth of an MLP (64-64 tanh, PPO's critic) fit to ``target``
+    ([N], or [N, k]: the mean of the k outputs' R^2)."""
     import torch
 
     x = (features - features.mean(0)) / (features.std(0) + 1e-6)
@@ -164,20 +180,25 @@ def r2(features: np.ndarray, target: np.ndarray, seed: int = 0, iters: int = 300
     train, test = order[: int(0.8 * len(x))], order[int(0.8 * len(x)):]
     torch.manual_seed(seed)
     net = torch.nn.Sequential(torch.nn.Linear(x.shape[1], 64), torch.nn.Tanh(),
-                              torch.nn.Linear(64, 64), torch.nn.Tanh(), torch.nn.Linear(64, 1))
+                              torch.nn.Linear(64, 64), torch.nn.Tanh(),
+                              torch.nn.Linear(64, 1 if target.ndim == 1 else target.shape[1]))
     opt = torch.optim.Adam(net.parameters(), lr=1e-3)
     xt = torch.tensor(x, dtype=torch.float32)
     yt = torch.tensor(target, dtype=torch.float32)
     rng = np.random.default_rng(seed)
     for _ in range(iters):
         batch = torch.as_tensor(rng.choice(train, 256))
-        loss = ((net(xt[batch]).squeeze(-1) - yt[batch]) ** 2).mean()
+        out = net(xt[batch])
+        loss = (((out.squeeze(-1) if target.ndim == 1 else out) - yt[batch]) ** 2).mean()
         opt.zero_grad()
         loss.backward()
         opt.step()
     with torch.no_grad():
-        pred = net(xt[test]).squeeze(-1).numpy()
-    return float(1.0 - np.mean((pred - target[test]) ** 2) / np.var(target[test]))
+        pred = net(xt[test]).numpy()
+    if target.ndim == 1:
+        pred = pred[:, 0]
+    return float(np.mean(1.0 - np.mean((pred - target[test]) ** 2, axis=0)
+                         / np.var(target[test], axis=0)))
 
 
 # --------------------------------------------------------------------------- PPO
@@ -263,7 +284,7 @@ def main() -> None:
     parser.add_argument("--out", type=Path, default=OUT,
                         help="result file (default: the committed bench/results/headroom.json)")
     args = parser.parse_args()
-    if not 0 < args.ppo_episodes <= args.episodes:
+    if not args.no_ppo and not 0 < args.ppo_episodes <= args.episodes:
         parser.error(f"--ppo-episodes = {args.ppo_episodes}: expected 1..--episodes "
                      f"({args.episodes}): the variants are paired with the controller")
     env = _env()
@@ -284,12 +305,22 @@ def main() -> None:
     print("the controller's move sequences: " + ", ".join(f"{seq} {share:.0%}"
                                                          for seq, share in common.items()))
 
-    obs, state, to_go = critic_data(env, args.critic_episodes)
+    obs, state, to_go, rotations = critic_data(env, args.critic_episodes)
     critic = {"steps": len(to_go), "r2_observation": r2(obs, to_go),
               "r2_observation_and_true_state": r2(np.hstack([obs, state]), to_go)}
     print(f"moves to go, R^2 of a critic: observation {critic['r2_observation']:.2f}, "
           f"+ true state {critic['r2_observation_and_true_state']:.2f} "
           f"({critic['steps']} steps)")
+    at, moves, error = rotations[:, 0].astype(int), rotations[:, 1:3], rotations[:, 3:5]
+    seen = np.hstack([obs[at], moves])
+    model_error = {"rotations": len(at), "error_sd_deg": error.std(axis=0).tolist(),
+                   "r2_observation": r2(seen, error),
+                   "r2_observation_and_true_state": r2(np.hstack([seen, state[at]]), error)}
+    critic["rotation_model_error"] = model_error
+    print(f"the joint model's rotation error (sd {np.mean(model_error['error_sd_deg']):.2f} "
+          f"deg, {len(at)} rotations), R^2 of a learned correction: observation and move "
+          f"{model_error['r2_observation']:.2f}, + true state "
+          f"{model_error['r2_observation_and_true_state']:.2f}")
     if critic["steps"] < MIN_CRITIC_STEPS:
         print(f"  (only {critic['steps']} steps: the fit overfits below about "
               f"{MIN_CRITIC_STEPS}; R^2 < 0 then means too little data, not a finding)")
