@@ -53,7 +53,8 @@ MODEL_IDENTIFIER = "BoltPolicy"
 #: The files of the FMU's ``sources/`` copied as they are, by folder.
 _COPIED_SOURCES = {"CMakeLists.txt": POLICY_FMU_SOURCES, "policy_fmu.c": POLICY_FMU_SOURCES,
                    "fmi2_skeleton.c": FMI2_SKELETON_SOURCES,
-                   "fmi2_skeleton.h": FMI2_SKELETON_SOURCES}
+                   "fmi2_skeleton.h": FMI2_SKELETON_SOURCES,
+                   "fmi2_fmu.cmake": FMI2_SKELETON_SOURCES}
 #: Files of the FMU's ``sources/`` (the generated header included).
 FMU_SOURCE_FILES = (*_COPIED_SOURCES, "policy_model.h")
 #: The policy FMU's variables in value-reference order (``policy_fmu.c``'s enum).

@@ -32,7 +32,8 @@ CONTACT_LIBRARY = BUILD_DIR / "contact" / "bolt_contact.so"
 #: The FMI 2.0 skeleton that ServoXY, Faulty and BoltPolicy share; each FMU's ``sources/`` gets
 #: a copy, so each rebuilds on its own (their CMakeLists look beside themselves first).
 FMI2_SKELETON = (FMUS_DIR / "fmi2_common" / "fmi2_skeleton.c",
-                 FMUS_DIR / "fmi2_common" / "fmi2_skeleton.h")
+                 FMUS_DIR / "fmi2_common" / "fmi2_skeleton.h",
+                 FMUS_DIR / "fmi2_common" / "fmi2_fmu.cmake")
 KINEMATICS_SOURCES = REPO_DIR / "twin" / "kinematics_c"
 KINEMATICS_LIBRARY = BUILD_DIR / "kinematics" / "joint_kinematics.so"
 

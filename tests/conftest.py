@@ -18,7 +18,7 @@ FMU_SOURCES = REPO_DIR / "fmus"
 #: (BoltExudyn bundles twin/bolt_model.py).
 SOURCE_DIRS = (FMU_SOURCES, REPO_DIR / "twin")
 #: The shared FMI 2.0 skeleton of the C FMUs (``fmus/fmi2_common/``).
-FMI2_SKELETON_FILES = ("fmi2_skeleton.c", "fmi2_skeleton.h")
+FMI2_SKELETON_FILES = ("fmi2_skeleton.c", "fmi2_skeleton.h", "fmi2_fmu.cmake")
 
 
 def _load_build_script() -> ModuleType:

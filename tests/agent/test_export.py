@@ -110,7 +110,7 @@ def test_policy_fmu_is_valid_and_carries_its_generated_sources(shaft_run: Path,
     again = generated_sources(*load_run(shaft_run))
     assert generated_sources(ppo, algo) == again  # byte-identical C sources
     assert set(FMU_SOURCE_FILES) == {"policy_fmu.c", "policy_model.h", "CMakeLists.txt",
-                                     "fmi2_skeleton.c", "fmi2_skeleton.h"}
+                                     "fmi2_skeleton.c", "fmi2_skeleton.h", "fmi2_fmu.cmake"}
     with zipfile.ZipFile(policy_fmu) as zf:
         assert set(zf.namelist()) == {"modelDescription.xml", "binaries/linux64/BoltPolicy.so",
                                       *(f"sources/{name}" for name in FMU_SOURCE_FILES)}

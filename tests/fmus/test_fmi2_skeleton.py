@@ -23,6 +23,10 @@ def test_the_fmi2_skeleton_is_written_once() -> None:
     for model in MODELS:
         text = (FMUS / model).read_text()
         assert '#include "fmi2_skeleton.h"' in text and "const Fmi2Model fmi2_model" in text
+    # ... and one build of it: each C FMU's CMakeLists calls fmi2_fmu() (fmi2_fmu.cmake)
+    for folder in ("servo_xy", "faulty", "policy_fmu"):
+        cmake = (FMUS / folder / "CMakeLists.txt").read_text()
+        assert "fmi2_fmu(" in cmake and "add_library" not in cmake
     # The vendor servo stands for a third party's FMU: it must not share our skeleton.
     assert not any("fmi2_skeleton" in p.read_text()
                    for p in (FMUS / "vendor_servo_fmi3").iterdir() if p.is_file())

@@ -302,7 +302,7 @@ def test_build_script_builds_one_fmu_and_reports_failures(
         assert set(zf.namelist()) == {"modelDescription.xml", "binaries/linux64/ServoXY.so",
                                       "sources/CMakeLists.txt", "sources/servo_xy.c",
                                       "sources/servo_xy.h", "sources/fmi2_skeleton.c",
-                                      "sources/fmi2_skeleton.h"}
+                                      "sources/fmi2_skeleton.h", "sources/fmi2_fmu.cmake"}
     assert validate_fmu(str(tmp_path / "ServoXY.fmu")) == []
 
     def broken(out_dir: Path) -> Path:
