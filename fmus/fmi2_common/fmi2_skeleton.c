@@ -236,18 +236,26 @@ FMI2_Export fmi2Status fmi2Reset(fmi2Component comp) {
 
 /* ---------------------------------------------------------------- get / set */
 
+/* 1 if every value reference is below n; otherwise logs the first unknown one, returns 0. */
+static int known_refs(Fmi2Instance *fmu, const char *fname, const fmi2ValueReference vr[],
+                      size_t nvr, unsigned n) {
+    size_t i;
+    for (i = 0; i < nvr; i++) {
+        if (vr[i] >= n) {
+            fmi2_log(fmu, fmi2Error, "%s: unknown value reference %u", fname, vr[i]);
+            return 0;
+        }
+    }
+    return 1;
+}
+
 FMI2_Export fmi2Status fmi2GetReal(fmi2Component comp, const fmi2ValueReference vr[],
                                    size_t nvr, fmi2Real value[]) {
     Fmi2Instance *fmu = comp;
     size_t i;
     if (!allowed(fmu, "fmi2GetReal", ALIVE)) return refused(fmu);
-    for (i = 0; i < nvr; i++) {
-        if (vr[i] >= fmi2_model.n_reals) {
-            fmi2_log(fmu, fmi2Error, "fmi2GetReal: unknown value reference %u", vr[i]);
-            return fmi2Error;
-        }
-        value[i] = fmi2_model.get_real(fmu, vr[i]);
-    }
+    if (!known_refs(fmu, "fmi2GetReal", vr, nvr, fmi2_model.n_reals)) return fmi2Error;
+    for (i = 0; i < nvr; i++) value[i] = fmi2_model.get_real(fmu, vr[i]);
     return fmi2OK;
 }
 
@@ -258,11 +266,8 @@ FMI2_Export fmi2Status fmi2SetReal(fmi2Component comp, const fmi2ValueReference 
     if (!allowed(fmu, "fmi2SetReal", IN(FMI2_INSTANTIATED) | IN(FMI2_INIT) | IN(FMI2_STEP)))
         return refused(fmu);
     /* Check every reference first so a rejected call changes nothing. */
+    if (!known_refs(fmu, "fmi2SetReal", vr, nvr, fmi2_model.n_reals)) return fmi2Error;
     for (i = 0; i < nvr; i++) {
-        if (vr[i] >= fmi2_model.n_reals) {
-            fmi2_log(fmu, fmi2Error, "fmi2SetReal: unknown value reference %u", vr[i]);
-            return fmi2Error;
-        }
         if (fmi2_model.real_causality[vr[i]] == FMI2_OUTPUT) {
             fmi2_log(fmu, fmi2Error, "fmi2SetReal: %s is an output and cannot be set",
                      fmi2_model.real_names[vr[i]]);
@@ -297,13 +302,8 @@ FMI2_Export fmi2Status fmi2GetInteger(fmi2Component comp, const fmi2ValueReferen
     size_t i;
     if (fmi2_model.n_integers == 0) return no_variables(fmu, "fmi2GetInteger", "Integer", vr, nvr);
     if (!allowed(fmu, "fmi2GetInteger", ALIVE)) return refused(fmu);
-    for (i = 0; i < nvr; i++) {
-        if (vr[i] >= fmi2_model.n_integers) {
-            fmi2_log(fmu, fmi2Error, "fmi2GetInteger: unknown value reference %u", vr[i]);
-            return fmi2Error;
-        }
-        value[i] = fmi2_model.get_integer(fmu, vr[i]);
-    }
+    if (!known_refs(fmu, "fmi2GetInteger", vr, nvr, fmi2_model.n_integers)) return fmi2Error;
+    for (i = 0; i < nvr; i++) value[i] = fmi2_model.get_integer(fmu, vr[i]);
     return fmi2OK;
 }
 
@@ -315,12 +315,7 @@ FMI2_Export fmi2Status fmi2SetInteger(fmi2Component comp, const fmi2ValueReferen
     if (fmi2_model.n_integers == 0) return no_variables(fmu, "fmi2SetInteger", "Integer", vr, nvr);
     if (!allowed(fmu, "fmi2SetInteger", IN(FMI2_INSTANTIATED) | IN(FMI2_INIT)))
         return refused(fmu);
-    for (i = 0; i < nvr; i++) {
-        if (vr[i] >= fmi2_model.n_integers) {
-            fmi2_log(fmu, fmi2Error, "fmi2SetInteger: unknown value reference %u", vr[i]);
-            return fmi2Error;
-        }
-    }
+    if (!known_refs(fmu, "fmi2SetInteger", vr, nvr, fmi2_model.n_integers)) return fmi2Error;
     for (i = 0; i < nvr; i++) fmi2_model.set_integer(fmu, vr[i], value[i]);
     return fmi2OK;
 }

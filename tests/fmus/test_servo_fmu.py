@@ -209,6 +209,10 @@ def test_serialized_state_round_trips(servo_fmu_path: Path, tmp_path: Path) -> N
         bad = blob[:offset] + value + blob[offset + len(value):]
         with pytest.raises(FMICallException):
             slave.deSerializeFMUstate(bad)
+    for call in (lambda: slave.getReal([x, 999]), lambda: slave.setReal([x_set, 999], [1, 2])):
+        with pytest.raises(FMICallException):  # an unknown value reference, named in the log
+            call()
+    assert slave.getReal([x_set]) == [2.0]  # the rejected set changed nothing
     slave.terminate()
     slave.freeInstance()
     assert again == expected
