@@ -161,14 +161,7 @@ class CoSimulation:
 
     def set_inputs(self, component: str, values: Mapping[str, float]) -> None:
         """Set inputs that no connection drives; they hold until set again."""
-        names = tuple(values)
-        for name in names:
-            conn = self._driven.get((component, name))
-            if conn is not None:
-                raise ValueError(f"{component}.{name} is driven by {conn}; it cannot be set")
-        refs = self._cached_refs(component, names, causality="input")
-        with _annotate(component, self.time):
-            self.components[component].write(refs, [float(v) for v in values.values()])
+        self.input_writer(component, tuple(values))([float(v) for v in values.values()])
 
     def input_writer(self, component: str, names: Sequence[str]
                      ) -> Callable[[Sequence[float]], None]:
@@ -183,7 +176,7 @@ class CoSimulation:
         fmu = self.components[component]
 
         def write(values: Sequence[float]) -> None:
-            try:
+            try:  # _annotate, inlined: this runs every step
                 fmu.write(refs, values)
             except FMUCallError as exc:
                 if exc.component is None:
@@ -210,9 +203,7 @@ class CoSimulation:
 
     def outputs(self, component: str, names: Sequence[str]) -> list[float]:
         """Current values of Real variables of ``component`` (typically its outputs)."""
-        refs = self._cached_refs(component, tuple(names))
-        with _annotate(component, self.time):
-            return list(self.components[component].read(refs))
+        return self.output_reader(component, names)()
 
     def _cached_refs(self, component: str, names: tuple[str, ...],
                      causality: str | None = None) -> RealRefs:
