@@ -1,8 +1,9 @@
 """Training of an algorithm of ``agent.mappo`` on the twin, with evaluation, metrics,
 checkpoints and an exact resume.
 
-``train`` runs ``num_envs`` twins in worker processes (``twin.vector.ProcessVectorEnv``) or
-Ray actors (``twin.ray_vector.RayVectorEnv``, ``ray_address``; same seeds, same results),
+``train`` runs ``num_envs`` twins in worker processes (``twin.vector.ProcessVectorEnv``, as
+many as the CPUs, several envs each) or Ray actors (``twin.ray_vector.RayVectorEnv``,
+``ray_address``; same seeds, same results),
 alternates ``PPO.collect`` and ``PPO.update``, evaluates the deterministic policy on
 held-out seeds every ``eval_every`` steps, and after every update writes
 ``run_dir/metrics.csv`` (one row per update), TensorBoard events (if ``tensorboard`` is
@@ -295,7 +296,8 @@ def train(scenario_path: str | os.PathLike[str] | Sequence[str | os.PathLike[str
           prior_sizes: tuple[int, int, int] = PAPER_PRIOR_SIZES,
           stop_after: int | None = None, history: int | None = None,
           estimate: bool | None = None, acceptance: str | None = None,
-          ray_address: str | None = None, envs_per_worker: int = 1) -> TrainResult:
+          ray_address: str | None = None, envs_per_worker: int | None = None
+          ) -> TrainResult:
     """Train ``algo_name`` (``agent.mappo.ALGORITHMS``) for ``total_steps`` env steps.
 
     ``scenario_path``: one scenario file or several (each episode draws one of them: one
@@ -310,9 +312,11 @@ def train(scenario_path: str | os.PathLike[str] | Sequence[str | os.PathLike[str
     ends this call once that many steps are done (a time-boxed chunk; resume continues).
     ``history`` / ``estimate`` override the algorithm's observation layout, ``acceptance``
     (``true_state`` / ``measured``) every scenario's acceptance rule.
-    ``ray_address`` runs the env workers as Ray actors, ``envs_per_worker`` envs each:
-    ``""`` a local Ray, else ``ray.init(address)`` (``HOST:PORT``, ``ray://HOST:PORT``,
-    ``auto``); None (default) one process per env. Both give the same run for a seed.
+    ``ray_address`` runs the env workers as Ray actors: ``""`` a local Ray, else
+    ``ray.init(address)`` (``HOST:PORT``, ``ray://HOST:PORT``, ``auto``); None (default)
+    worker processes. ``envs_per_worker`` envs share a worker; None: processes spread the
+    envs over this machine's CPUs (``default_envs_per_worker``), Ray actors hold one each.
+    Every backend and grouping gives the same run for a seed.
     """
     algo = get_algorithm(algo_name)
     algo = dataclasses.replace(algo, **{k: v for k, v in (("history", history),
@@ -324,7 +328,9 @@ def train(scenario_path: str | os.PathLike[str] | Sequence[str | os.PathLike[str
                 stop_after)
     num_steps = max(1, algo.ppo.batch_size // num_envs) if num_steps is None else num_steps
     _check_args(total_steps, seed, num_envs, num_steps, eval_every, eval_episodes, stop_after)
-    if isinstance(envs_per_worker, bool) or not isinstance(envs_per_worker, int) \
+    if envs_per_worker is None:
+        envs_per_worker = 1 if ray_address is not None else default_envs_per_worker(num_envs)
+    elif isinstance(envs_per_worker, bool) or not isinstance(envs_per_worker, int) \
             or envs_per_worker < 1:
         raise ValueError(f"train: envs_per_worker = {envs_per_worker!r}: expected an integer "
                          ">= 1")
@@ -383,11 +389,18 @@ def train(scenario_path: str | os.PathLike[str] | Sequence[str | os.PathLike[str
                        run.evals, t["wall_s"], t["env_s"], t["agent_s"], t["eval_s"], report)
 
 
+def default_envs_per_worker(num_envs: int) -> int:
+    """Envs per worker process that keep the busy processes at the CPUs this process may
+    use: the learner waits while the workers step, and more processes than cores only
+    contend (8 envs on 2 CPUs: 2 workers of 4)."""
+    return max(1, math.ceil(num_envs / len(os.sched_getaffinity(0))))
+
+
 def _worker_envs(factories: list[EnvFactory], ray_address: str | None,
                  envs_per_worker: int) -> WorkerVectorEnv:
-    """The env workers: one process per env, or Ray actors of ``envs_per_worker`` envs."""
+    """The env workers: processes or Ray actors of ``envs_per_worker`` envs each."""
     if ray_address is None:
-        return ProcessVectorEnv(factories)
+        return ProcessVectorEnv(factories, envs_per_worker=envs_per_worker)
     return RayVectorEnv(factories, envs_per_worker)
 
 
@@ -580,5 +593,5 @@ def _postfix(row: dict[str, float], evals: list[dict[str, float]]) -> dict[str, 
     return out
 
 
-__all__ = ["EVAL_SEED_BASE", "WALL_CLOCK_COLUMNS", "TrainResult", "evaluate",
-           "load_checkpoint", "make_twin_env", "train"]
+__all__ = ["EVAL_SEED_BASE", "WALL_CLOCK_COLUMNS", "TrainResult", "default_envs_per_worker",
+           "evaluate", "load_checkpoint", "make_twin_env", "train"]

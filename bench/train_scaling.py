@@ -55,7 +55,7 @@ def run_once(backend: str, workers: int, steps: int, algo: str, ray_address: str
     """One training run; its throughput and agent share."""
     run_dir = Path(tempfile.mkdtemp(prefix=f"{backend}-{workers}-", dir=tmp)) / "run"
     result = train(default_scenario_path(), algo, steps, seed=0, run_dir=run_dir,
-                   num_envs=workers, eval_episodes=0, progress=False,
+                   num_envs=workers, envs_per_worker=1, eval_episodes=0, progress=False,
                    prior_sizes=PRIOR_SIZES,
                    ray_address=ray_address if backend == "ray" else None)
     return {"steps": result.global_step, "wall_s": result.wall_s,

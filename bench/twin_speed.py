@@ -2,6 +2,7 @@
 training throughput on top of it.
 
     .venv/bin/python bench/twin_speed.py [--episodes 20] [--train-steps 20000]
+                                         [--train-rounds 3]
                                          [--out bench/results/twin_speed.json]
                                          [--clock wall|cpu]
 
@@ -16,10 +17,14 @@ translation actions into shaft moves, the station's Kalman filter; "env + master
 remains of ``env.step``.
 
 Training: ``bolttwin train`` (``agent.train.train``) with MAPPO on the default scenario,
-2 env processes, no evaluation, for ``--train-steps`` env steps in a temporary run folder:
-``train_env_steps_per_s`` is env steps over the training loop's wall time (prior training
-and worker start-up excluded, as ``bolttwin train`` prints it), ``train_agent_share`` the
-agent's part (PPO forward passes and updates). ``--train-steps 0`` skips it.
+no evaluation, for ``--train-steps`` env steps in a temporary run folder, in three layouts
+interleaved over ``--train-rounds`` rounds (medians reported, every round kept): MAPPO's 8
+envs in 2 workers of 4 (``train_env_steps_per_s``, ``train_agent_share``: what ``bolttwin
+train`` does on 2 CPUs), 2 envs of one worker each (``one_env_per_process``) and 8 envs of
+one worker each (``8_env_processes``, the layout of ``bolttwin train`` before envs shared a
+worker). Env steps per second are over the training loop's wall time (prior training and
+worker start-up excluded, as ``bolttwin train`` prints it); the agent's share is its PPO
+forward passes and updates. ``--train-steps 0`` skips it.
 
 ``--clock cpu`` times the workloads by this process's CPU time instead of wall time: on a
 machine shared with other jobs it moves far less with their load (the figures then include
@@ -32,6 +37,7 @@ import argparse
 import json
 import os
 import platform
+import statistics
 import tempfile
 import time
 from collections import defaultdict
@@ -171,35 +177,65 @@ def measure(workload: str, episodes: int) -> dict[str, Any]:
     return out
 
 
-def measure_training(steps: int, num_envs: int = 2) -> dict[str, Any]:
-    """``bolttwin train --algo mappo --envs 2 --eval-episodes 0`` on the default scenario."""
+def measure_training(steps: int, num_envs: int, envs_per_worker: int) -> dict[str, Any]:
+    """``bolttwin train --algo mappo --envs N --envs-per-worker K --eval-episodes 0`` on the
+    default scenario."""
     from agent.train import train  # torch: imported only when training is measured
 
     with tempfile.TemporaryDirectory(prefix="twin-speed-train-") as tmp:
         result = train(default_scenario_path(), "mappo", steps, num_envs=num_envs,
-                       eval_episodes=0, progress=False, run_dir=Path(tmp) / "run")
+                       envs_per_worker=envs_per_worker, eval_episodes=0, progress=False,
+                       run_dir=Path(tmp) / "run")
     return {"env_steps_per_s": result.global_step / result.wall_s,
             "agent_share": result.agent_share, "env_share": result.env_s / result.wall_s,
             "env_steps": result.global_step, "wall_s": result.wall_s, "num_envs": num_envs,
-            "algo": "mappo",
+            "env_processes": -(-num_envs // envs_per_worker), "algo": "mappo",
             "command": f"bolttwin train --scenario scenarios/default.yaml --algo mappo "
-                       f"--envs {num_envs} --steps {steps} --eval-episodes 0 --no-progress"}
+                       f"--envs {num_envs} --envs-per-worker {envs_per_worker} --steps {steps} "
+                       "--eval-episodes 0 --no-progress"}
+
+
+#: The training layouts compared: (envs, envs per worker process).
+LAYOUTS = {"8_envs_in_2_workers": (8, 4), "one_env_per_process": (2, 1),
+           "8_env_processes": (8, 1)}
+
+
+def measure_layouts(steps: int, rounds: int) -> dict[str, Any]:
+    """``measure_training`` of every layout, interleaved over ``rounds`` (the machine's
+    load moves between rounds; each layout sees every phase), with per-layout medians."""
+    runs: dict[str, list[dict[str, Any]]] = {name: [] for name in LAYOUTS}
+    for _ in range(rounds):
+        for name, (envs, per_worker) in LAYOUTS.items():
+            runs[name].append(measure_training(steps, envs, per_worker))
+    layouts = {}
+    for name, rows in runs.items():
+        layouts[name] = {**{k: rows[0][k] for k in ("num_envs", "env_processes", "env_steps",
+                                                    "algo", "command")},
+                         "env_steps_per_s": statistics.median(r["env_steps_per_s"] for r in rows),
+                         "agent_share": statistics.median(r["agent_share"] for r in rows),
+                         "rounds": rows}
+    return {"rounds": rounds, "layouts": layouts}
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--episodes", type=int, default=20)
     parser.add_argument("--train-steps", type=int, default=20_000,
-                        help="env steps of the training measurement (0: skip it)")
+                        help="env steps of each training measurement (0: skip them)")
+    parser.add_argument("--train-rounds", type=int, default=3,
+                        help="interleaved rounds of the three training layouts")
     parser.add_argument("--out", type=Path, default=OUT)
     parser.add_argument("--clock", choices=tuple(CLOCKS), default="wall",
                         help="time the workloads by wall time or by this process's CPU time")
     args = parser.parse_args()
+    if args.train_rounds < 1:
+        parser.error(f"--train-rounds {args.train_rounds}: expected at least 1")
     global clock
     clock = CLOCKS[args.clock]
     load_before = os.getloadavg()[0]
     results = {w: measure(w, args.episodes) for w in ("rule", "geometric", "random")}
-    training = measure_training(args.train_steps) if args.train_steps > 0 else None
+    training = measure_layouts(args.train_steps, args.train_rounds) \
+        if args.train_steps > 0 else None
     rule = results["rule"]
     summary = {
         "env_steps_per_s_fmu": rule["fmu"]["env_steps_per_s"],
@@ -211,8 +247,10 @@ def main() -> None:
         "layers_us_per_step_inprocess": rule["inprocess"]["layers_us_per_step"],
         "env_steps_per_s_fmu_random": results["random"]["fmu"]["env_steps_per_s"],
         "env_steps_per_s_fmu_geometric": results["geometric"]["fmu"]["env_steps_per_s"],
-        "train_env_steps_per_s": None if training is None else training["env_steps_per_s"],
-        "train_agent_share": None if training is None else training["agent_share"],
+        "train_env_steps_per_s": None if training is None
+        else training["layouts"]["8_envs_in_2_workers"]["env_steps_per_s"],
+        "train_agent_share": None if training is None
+        else training["layouts"]["8_envs_in_2_workers"]["agent_share"],
         "headline_workload": "rule",
         "workloads": results,
         "training": training,
@@ -221,7 +259,7 @@ def main() -> None:
                     "load_average_1min": [load_before, os.getloadavg()[0]]},
         "clock": args.clock,
         "command": f"python bench/twin_speed.py --episodes {args.episodes} "
-                   f"--train-steps {args.train_steps}"
+                   f"--train-steps {args.train_steps} --train-rounds {args.train_rounds}"
                    + ("" if args.clock == "wall" else f" --clock {args.clock}"),
     }
     args.out.parent.mkdir(parents=True, exist_ok=True)
@@ -235,10 +273,11 @@ def main() -> None:
             print(f"{w:9} {kind:10} {r['env_steps_per_s']:8.1f} {1e3 * r['reset_s']:9.2f} "
                   f"{r['success_rate']:8.2f}  {layers}")
         print(f"{w:9} overhead_ratio (inprocess/fmu) = {res['overhead_ratio']:.3f}")
-    if training is not None:
-        print(f"training (MAPPO, {training['num_envs']} env processes, {training['env_steps']} "
-              f"steps): {training['env_steps_per_s']:.0f} env steps/s, agent "
-              f"{training['agent_share']:.1%}, env {training['env_share']:.1%} of the loop")
+    for t in (training or {"layouts": {}})["layouts"].values():
+        rounds = ", ".join(f"{r['env_steps_per_s']:.0f}" for r in t["rounds"])
+        print(f"training (MAPPO, {t['num_envs']} envs in {t['env_processes']} env processes, "
+              f"{t['env_steps']} steps): median {t['env_steps_per_s']:.0f} env steps/s "
+              f"(rounds: {rounds}), agent {t['agent_share']:.1%} of the loop")
     print(f"load average (1 min) before / after: {load_before:.2f} / {os.getloadavg()[0]:.2f}")
     print(f"wrote {args.out}")
 

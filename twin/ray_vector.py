@@ -52,10 +52,12 @@ import numpy as np
 
 from twin.vector import (
     EnvFactory,
+    EnvGroup,
+    StepResult,
     WorkerVectorEnv,
     lost_episode,
-    step_autoreset,
     stream_seed,
+    worker_groups,
 )
 
 log = logging.getLogger(__name__)
@@ -66,7 +68,6 @@ PROBE_TIMEOUT_S = 5.0
 CLOSE_TIMEOUT_S = 30.0
 #: Seconds between checks, while waiting for an actor's answer, that Ray still has it.
 POLL_S = 1.0
-StepResult = tuple[Any, Any, bool, bool, dict[str, Any]]
 
 
 class RayConnectError(ValueError):
@@ -163,7 +164,7 @@ def disconnect_ray(started: bool) -> None:
         import_ray().shutdown()
 
 
-class _EnvActor:
+class _EnvActor(EnvGroup):
     """Holds a few envs in one Ray worker process (made a Ray actor by ``RayVectorEnv``) and
     serves them over a direct connection: an actor method call costs milliseconds on a
     loaded machine, a message on an open socket a tenth of that."""
@@ -171,7 +172,7 @@ class _EnvActor:
     def __init__(self, factories: Sequence[EnvFactory], authkey: bytes) -> None:
         import ray
 
-        self._envs = [factory() for factory in factories]
+        super().__init__(factories)
         self._listener = Listener((ray.util.get_node_ip_address(), 0), authkey=authkey)
 
     def address(self) -> Any:
@@ -182,34 +183,16 @@ class _EnvActor:
         reaches the learner through this task's result)."""
         conn = self._listener.accept()
         try:
-            while True:
-                command, data = conn.recv()
-                if command == "close":
-                    break
-                conn.send(getattr(self, command)(data))
+            self.answer(conn)
         finally:
             conn.close()
             self._listener.close()
             self.close()
 
-    def spaces(self, _: Any = None) -> tuple[gym.Space[Any], gym.Space[Any]]:
-        return self._envs[0].observation_space, self._envs[0].action_space
-
-    def pid(self, _: Any = None) -> int:
-        return os.getpid()
-
-    def reset(self, kwargs: Sequence[dict[str, Any]]) -> list[tuple[Any, dict[str, Any]]]:
-        return [env.reset(**kw) for env, kw in zip(self._envs, kwargs, strict=True)]
-
-    def step(self, actions: Sequence[Any]) -> list[StepResult]:
-        return [step_autoreset(env, a) for env, a in zip(self._envs, actions, strict=True)]
-
     def close(self) -> None:
         """Close the envs and delete their FMU extractions now: ``ray.kill`` follows, and a
         killed process runs no exit handlers (which is where a closed FMU's folder goes)."""
-        for env in self._envs:
-            env.close()
-        self._envs.clear()
+        super().close()
         gc.collect()  # the FMU objects' finalizers remove their extraction folders
         from twin.fmu import sweep_stale_extractions
 
@@ -248,13 +231,10 @@ class RayVectorEnv(WorkerVectorEnv):
     """
 
     def __init__(self, factories: Sequence[EnvFactory], envs_per_actor: int = 1) -> None:
-        if envs_per_actor < 1:
-            raise ValueError(f"envs_per_actor = {envs_per_actor}: expected >= 1")
         self._ray = import_ray()
         self._factories = list(factories)
         self.num_envs = len(self._factories)
-        self.groups = [list(range(k, min(k + envs_per_actor, self.num_envs)))
-                       for k in range(0, self.num_envs, envs_per_actor)]
+        self.groups = worker_groups(self.num_envs, envs_per_actor)
         cpus = self._ray.cluster_resources().get("CPU", 1.0)
         self._actor_cls = self._ray.remote(
             num_cpus=min(1.0, cpus / len(self.groups)), max_restarts=0,

@@ -16,6 +16,7 @@ from __future__ import annotations
 import contextlib
 import logging
 import multiprocessing as mp
+import os
 import signal
 from collections.abc import Callable, Sequence
 from multiprocessing.connection import Connection
@@ -28,12 +29,12 @@ from gymnasium.vector.utils import batch_space, concatenate, create_empty_array
 
 log = logging.getLogger(__name__)
 EnvFactory = Callable[[], gym.Env[Any, Any]]
+StepResult = tuple[Any, Any, bool, bool, dict[str, Any]]
 #: Seeds of replacement workers are offset so they never replay the crashed episode.
 RESTART_SEED_STRIDE = 1_000_003
 
 
-def step_autoreset(env: gym.Env[Any, Any], action: Any) -> tuple[Any, Any, bool, bool,
-                                                                  dict[str, Any]]:
+def step_autoreset(env: gym.Env[Any, Any], action: Any) -> StepResult:
     """``env.step``; an episode that ends is reset in the same step (``SAME_STEP``)."""
     obs, reward, terminated, truncated, info = env.step(action)
     if terminated or truncated:
@@ -64,24 +65,60 @@ def parse_reset_seeds(seed: int | Sequence[int | None] | None, num_envs: int
     return [None if seed is None else seed + i for i in range(num_envs)]
 
 
-def _worker(pipe: Connection, factory: EnvFactory) -> None:
+def worker_groups(num_envs: int, envs_per_worker: int) -> list[list[int]]:
+    """The envs of each worker: consecutive runs of ``envs_per_worker`` indices (the last
+    may be shorter); ``ValueError`` for a count below 1."""
+    if isinstance(envs_per_worker, bool) or not isinstance(envs_per_worker, int) \
+            or envs_per_worker < 1:
+        raise ValueError(f"envs_per_worker = {envs_per_worker!r}: expected an integer >= 1")
+    return [list(range(k, min(k + envs_per_worker, num_envs)))
+            for k in range(0, num_envs, envs_per_worker)]
+
+
+class EnvGroup:
+    """The envs of one worker (a process or a Ray actor), stepped one after the other on
+    the learner's commands; several envs per worker share its IPC round trip and keep the
+    number of busy processes at the number of cores."""
+
+    def __init__(self, factories: Sequence[EnvFactory]) -> None:
+        self.envs = [factory() for factory in factories]
+
+    def answer(self, conn: Connection) -> None:
+        """Answer ``(command, data)`` messages on ``conn`` until ``close`` (an env's
+        exception ends the loop and, with it, the worker)."""
+        while True:
+            command, data = conn.recv()
+            if command == "close":
+                break
+            conn.send(getattr(self, command)(data))
+
+    def spaces(self, _: Any = None) -> tuple[gym.Space[Any], gym.Space[Any]]:
+        return self.envs[0].observation_space, self.envs[0].action_space
+
+    def pid(self, _: Any = None) -> int:
+        return os.getpid()
+
+    def reset(self, kwargs: Sequence[dict[str, Any]]) -> list[tuple[Any, dict[str, Any]]]:
+        return [env.reset(**kw) for env, kw in zip(self.envs, kwargs, strict=True)]
+
+    def step(self, actions: Sequence[Any]) -> list[StepResult]:
+        return [step_autoreset(env, a) for env, a in zip(self.envs, actions, strict=True)]
+
+    def close(self) -> None:
+        for env in self.envs:
+            env.close()
+        self.envs.clear()
+
+
+def _worker(pipe: Connection, factories: Sequence[EnvFactory]) -> None:
     # Ctrl-C goes to the whole process group: the parent handles it and closes the workers,
     # so a worker ignores it rather than dying mid-step with a traceback of its own.
     signal.signal(signal.SIGINT, signal.SIG_IGN)
-    env = factory()
+    group = EnvGroup(factories)
     try:
-        while True:
-            command, data = pipe.recv()
-            if command == "reset":
-                pipe.send(env.reset(**data))
-            elif command == "step":
-                pipe.send(step_autoreset(env, data))
-            elif command == "spaces":
-                pipe.send((env.observation_space, env.action_space))
-            elif command == "close":
-                break
+        group.answer(pipe)
     finally:
-        env.close()
+        group.close()
         pipe.close()
 
 
@@ -148,68 +185,86 @@ class WorkerVectorEnv(VectorEnv):  # type: ignore[misc]
 
 
 class ProcessVectorEnv(WorkerVectorEnv):
-    """``num_envs`` environments from picklable factories, one process each."""
+    """``num_envs`` environments from picklable factories, ``envs_per_worker`` per worker
+    process (one process each by default). A lost worker cuts the episodes of all its envs.
+    """
 
-    def __init__(self, factories: Sequence[EnvFactory], context: str = "spawn") -> None:
+    def __init__(self, factories: Sequence[EnvFactory], context: str = "spawn",
+                 envs_per_worker: int = 1) -> None:
         self._factories = list(factories)
         self.num_envs = len(self._factories)
+        self.groups = worker_groups(self.num_envs, envs_per_worker)
         self._ctx = mp.get_context(context)
-        self._procs: list[Any] = [None] * self.num_envs
-        self._pipes: list[Connection | None] = [None] * self.num_envs
+        self._procs: list[Any] = [None] * len(self.groups)
+        self._pipes: list[Connection] = []
         self.restarts = [0] * self.num_envs
-        for i in range(self.num_envs):
-            self._start(i)
-        self._pipes[0].send(("spaces", None))  # type: ignore[union-attr]
-        self._set_spaces(*self._pipes[0].recv())  # type: ignore[union-attr]
+        for g in range(len(self.groups)):
+            self._pipes.append(self._start(g))
+        self._pipes[0].send(("spaces", None))
+        self._set_spaces(*self._pipes[0].recv())
 
-    def _start(self, i: int) -> None:
+    def _start(self, g: int) -> Connection:
+        """A worker process for group ``g``; returns its end of the pipe."""
         parent, child = self._ctx.Pipe()
-        proc = self._ctx.Process(target=_worker, args=(child, self._factories[i]), daemon=True)
+        factories = [self._factories[i] for i in self.groups[g]]
+        proc = self._ctx.Process(target=_worker, args=(child, factories), daemon=True)
         proc.start()
         child.close()
-        self._procs[i], self._pipes[i] = proc, parent
+        self._procs[g] = proc
+        return parent
 
-    def _replace(self, i: int) -> tuple[Any, dict[str, Any]]:
-        """Start a new worker for slot ``i`` after a crash and reset it."""
-        self._procs[i].join(timeout=2)
-        code = self._procs[i].exitcode
-        self.restarts[i] += 1
-        log.warning("worker %d died (exit code %s); starting replacement #%d", i, code,
-                    self.restarts[i])
-        self._pipes[i].close()  # type: ignore[union-attr]
-        self._start(i)
-        seed = stream_seed(self._seeds[i], self.restarts[i])
-        self._pipes[i].send(("reset", {"seed": seed}))  # type: ignore[union-attr]
-        return self._pipes[i].recv()  # type: ignore[union-attr]
+    def _replace(self, g: int) -> list[tuple[Any, dict[str, Any]]]:
+        """Start a new worker for group ``g`` after a crash and reset its envs, each from
+        a new seed stream."""
+        self._procs[g].join(timeout=2)
+        code = self._procs[g].exitcode
+        group = self.groups[g]
+        for i in group:
+            self.restarts[i] += 1
+        log.warning("worker of envs %s died (exit code %s); starting replacement #%d", group,
+                    code, self.restarts[group[0]])
+        self._pipes[g].close()
+        self._pipes[g] = self._start(g)
+        kwargs = [{"seed": stream_seed(self._seeds[i], self.restarts[i])} for i in group]
+        self._pipes[g].send(("reset", kwargs))
+        return self._pipes[g].recv()  # type: ignore[no-any-return]
+
+    def _broadcast(self, command: str, payloads: Sequence[Any],
+                   lost: Callable[[int], list[Any]]) -> list[Any]:
+        """Per-env results of ``command``, sent to every worker before any is waited for;
+        ``lost(g)`` stands in for the results of a worker that died."""
+        for pipe, payload in zip(self._pipes, payloads, strict=True):
+            with contextlib.suppress(BrokenPipeError, OSError):  # it died: recv says so
+                pipe.send((command, payload))
+        results: list[Any] = [None] * self.num_envs
+        for g, group in enumerate(self.groups):
+            try:
+                out = self._pipes[g].recv()
+            except (EOFError, ConnectionResetError):
+                out = lost(g)
+            for i, result in zip(group, out, strict=True):
+                results[i] = result
+        return results
 
     def _reset_envs(self, kwargs: list[dict[str, Any]]) -> list[tuple[Any, dict[str, Any]]]:
-        for pipe, kw in zip(self._pipes, kwargs, strict=True):
-            pipe.send(("reset", kw))  # type: ignore[union-attr]
-        results = []
-        for i, pipe in enumerate(self._pipes):
-            try:
-                results.append(pipe.recv())  # type: ignore[union-attr]
-            except (EOFError, ConnectionResetError):
-                results.append(self._replace(i))
-        return results
+        per_worker = [[kwargs[i] for i in group] for group in self.groups]
+        return self._broadcast("reset", per_worker, self._replace)
 
     def step(self, actions: Any) -> tuple[Any, np.ndarray, np.ndarray, np.ndarray,
                                           dict[str, Any]]:
         unbatched = list(gym.vector.utils.iterate(self.action_space, actions))
-        for pipe, action in zip(self._pipes, unbatched, strict=True):
-            pipe.send(("step", action))  # type: ignore[union-attr]
-        results = []
-        for i, pipe in enumerate(self._pipes):
-            try:
-                results.append(pipe.recv())  # type: ignore[union-attr]
-            except (EOFError, ConnectionResetError):
-                results.append(lost_episode(*self._replace(i), f"worker {i} died; replaced"))
-        return self._gather_steps(results)
+        per_worker = [[unbatched[i] for i in group] for group in self.groups]
+
+        def lost(g: int) -> list[StepResult]:
+            message = f"worker of envs {self.groups[g]} died; replaced"
+            return [lost_episode(obs, info, message) for obs, info in self._replace(g)]
+
+        return self._gather_steps(self._broadcast("step", per_worker, lost))
 
     def close_extras(self, **kwargs: Any) -> None:
         for pipe, proc in zip(self._pipes, self._procs, strict=True):
             with contextlib.suppress(BrokenPipeError, OSError):  # already gone
-                pipe.send(("close", None))  # type: ignore[union-attr]
+                pipe.send(("close", None))
             proc.join(timeout=5)
             if proc.is_alive():
                 proc.terminate()

@@ -26,10 +26,12 @@ from agent.train import (
     EVAL_SEED_BASE,
     WALL_CLOCK_COLUMNS,
     TrainResult,
+    default_envs_per_worker,
     load_checkpoint,
+    make_twin_env,
     train,
 )
-from twin.scenario import default_scenario_path
+from twin.scenario import default_scenario_path, load_scenario
 from twin.vector import ProcessVectorEnv
 
 SCENARIO = default_scenario_path()
@@ -155,6 +157,43 @@ def test_process_vector_env_takes_per_env_reset_options() -> None:
         envs.close()
 
 
+@pytest.mark.parametrize("envs_per_worker", [1, 2])
+def test_envs_grouped_into_workers_give_the_same_run(tiny_run: TrainResult, tmp_path: Path,
+                                                     envs_per_worker: int) -> None:
+    result = train(SCENARIO, "mappo_paper", TINY_STEPS, run_dir=tmp_path / "run",
+                   **{**TINY_RUN, "envs_per_worker": envs_per_worker})
+    _same_parameters(tiny_run.run_dir, result.run_dir)
+    assert _strip(result.metrics) == _strip(tiny_run.metrics)
+
+
+def test_default_envs_per_worker_spreads_the_envs_over_the_cpus(
+        monkeypatch: pytest.MonkeyPatch) -> None:
+    for cpus, envs, expected in ((2, 8, 4), (2, 3, 2), (2, 1, 1), (1, 8, 8), (16, 8, 1)):
+        monkeypatch.setattr("os.sched_getaffinity", lambda _, n=cpus: set(range(n)))
+        assert default_envs_per_worker(envs) == expected
+
+
+def test_twin_envs_sharing_a_worker_play_as_in_their_own_workers() -> None:
+    """Two bolt FMUs in one worker process do not interfere: the same seeds and actions
+    give the observations of one env per worker, bit for bit."""
+    factory = functools.partial(make_twin_env, [load_scenario(default_scenario_path())],
+                                "tree", "fmu", 1, True)
+    runs = []
+    for per_worker in (1, 2):
+        envs = ProcessVectorEnv([factory, factory], envs_per_worker=per_worker)
+        try:
+            obs, _ = envs.reset(seed=3)
+            trace = [obs]
+            for k in range(12):
+                action = {"path": np.array([k % 4, (k + 1) % 4]),
+                          "magnitude": np.full((2, 2), 0.3 * (-1) ** k, np.float32)}
+                trace.append(envs.step(action)[0])
+            runs.append(np.stack(trace))
+        finally:
+            envs.close()
+    assert np.array_equal(runs[0], runs[1]) and not np.array_equal(runs[0][:, 0], runs[0][:, 1])
+
+
 # --------------------------------------------------------------------------- resume
 def test_resume_gives_the_uninterrupted_result_on_the_tiny_env(
         tiny_run: TrainResult, tmp_path: Path) -> None:
@@ -255,6 +294,7 @@ def test_cli_parses_train_and_reports_errors_in_one_line(
          "--resume", "--plant", "inprocess"])
     assert (args.steps, args.envs, args.resume, args.plant, args.seed) == (5000, 4, True,
                                                                            "inprocess", 0)
+    assert args.envs_per_worker is None  # train spreads the envs over the CPUs
     assert cli.main(["train", "--scenario", str(SCENARIO), "--algo", "mappo",
                      "--steps", "-3"]) == 2
     assert capsys.readouterr().err.strip() == ("error: train: total_steps = -3: expected an "

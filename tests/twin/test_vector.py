@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 from gymnasium import spaces
 
-from twin.vector import ProcessVectorEnv
+from twin.vector import RESTART_SEED_STRIDE, ProcessVectorEnv, worker_groups
 
 
 class CountingEnv(gym.Env[np.ndarray, np.ndarray]):
@@ -64,3 +64,33 @@ def test_crashed_worker_is_replaced_and_the_run_continues(envs: ProcessVectorEnv
     assert obs[:, 0].tolist() == [0.0, 1.0]  # env 0 ended (t=3) and auto-reset; env 1 goes on
     assert term.tolist() == [True, False]
     assert infos["final_obs"][0][0] == 3.0
+
+
+def test_worker_groups_split_the_envs_and_refuse_a_bad_count() -> None:
+    assert worker_groups(5, 2) == [[0, 1], [2, 3], [4]]
+    assert worker_groups(2, 4) == [[0, 1]]
+    for bad in (0, -1, 1.5, True):
+        with pytest.raises(ValueError, match="envs_per_worker"):
+            worker_groups(4, bad)  # type: ignore[arg-type]
+
+
+def test_envs_sharing_a_worker_step_as_on_their_own_and_a_crash_cuts_the_group() -> None:
+    factories = [functools.partial(CountingEnv, 3), functools.partial(CountingEnv, 5, crash_at=2),
+                 functools.partial(CountingEnv, 4)]
+    vec = ProcessVectorEnv(factories, envs_per_worker=2)  # workers of envs [0, 1] and [2]
+    try:
+        assert vec.groups == [[0, 1], [2]] and len({p.pid for p in vec._procs}) == 2
+        obs, infos = vec.reset(seed=10)
+        assert obs[:, 0].tolist() == [0.0, 0.0, 0.0]
+        assert infos["seed"].tolist() == [10, 11, 12]  # per-env seeds, as one env per worker
+        vec.step(np.zeros((3, 1), np.float32))
+        obs, _, term, trunc, infos = vec.step(np.zeros((3, 1), np.float32))  # env 1 aborts
+        assert vec.restarts == [1, 1, 0]  # its worker held env 0 too
+        assert trunc.tolist() == [True, True, False] and not term.any()
+        assert list(infos["final_info"]["failure"][:2]) == ["worker_crash"] * 2
+        assert obs[:, 0].tolist() == [0.0, 0.0, 2.0]  # the other worker goes on
+        assert infos["seed"][:2].tolist() == [10 + RESTART_SEED_STRIDE, 11 + RESTART_SEED_STRIDE]
+        obs, *_ = vec.step(np.zeros((3, 1), np.float32))
+        assert obs[:, 0].tolist() == [1.0, 1.0, 3.0]
+    finally:
+        vec.close()
