@@ -49,7 +49,7 @@ def add_train_parser(subparsers: Any) -> argparse.ArgumentParser:
     p.add_argument("--steps", type=int, default=200_000,
                    help="environment steps in total, rounded up to whole rollouts (1024)")
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--envs", type=int, default=8, help="parallel envs (a process or actor each)")
+    p.add_argument("--envs", type=int, default=8, help="parallel envs")
     p.add_argument("--run-dir", type=Path, default=None,
                    help="output folder (default runs/<scenario>-<algo>-s<seed>)")
     p.add_argument("--resume", action="store_true", help="continue from run-dir's checkpoint")
@@ -68,7 +68,8 @@ def add_train_parser(subparsers: Any) -> argparse.ArgumentParser:
     p.add_argument("--envs-per-worker", type=int, default=None, metavar="K",
                    help="envs per worker process or Ray actor (default: processes spread "
                         "the envs over the CPUs, e.g. 8 envs on 2 CPUs in 2 workers of 4; "
-                        "Ray actors hold one each); the run is the same for any K")
+                        "Ray actors hold one each); the run is the same for any K unless "
+                        "a worker process dies")
     p.set_defaults(func=cmd_train)
     return p
 

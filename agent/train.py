@@ -1,8 +1,8 @@
 """Training of an algorithm of ``agent.mappo`` on the twin, with evaluation, metrics,
 checkpoints and an exact resume.
 
-``train`` runs ``num_envs`` twins in worker processes (``twin.vector.ProcessVectorEnv``, as
-many as the CPUs, several envs each) or Ray actors (``twin.ray_vector.RayVectorEnv``,
+``train`` runs ``num_envs`` twins in worker processes (``twin.vector.ProcessVectorEnv``, at
+most one per CPU, several envs each) or Ray actors (``twin.ray_vector.RayVectorEnv``,
 ``ray_address``; same seeds, same results),
 alternates ``PPO.collect`` and ``PPO.update``, evaluates the deterministic policy on
 held-out seeds every ``eval_every`` steps, and after every update writes
@@ -316,7 +316,8 @@ def train(scenario_path: str | os.PathLike[str] | Sequence[str | os.PathLike[str
     ``ray.init(address)`` (``HOST:PORT``, ``ray://HOST:PORT``, ``auto``); None (default)
     worker processes. ``envs_per_worker`` envs share a worker; None: processes spread the
     envs over this machine's CPUs (``default_envs_per_worker``), Ray actors hold one each.
-    Every backend and grouping gives the same run for a seed.
+    Every backend and grouping gives the same run for a seed (unless a worker process
+    dies: its envs then go on from new seed streams, so the run depends on the grouping).
     """
     algo = get_algorithm(algo_name)
     algo = dataclasses.replace(algo, **{k: v for k, v in (("history", history),
@@ -393,7 +394,13 @@ def default_envs_per_worker(num_envs: int) -> int:
     """Envs per worker process that keep the busy processes at the CPUs this process may
     use: the learner waits while the workers step, and more processes than cores only
     contend (8 envs on 2 CPUs: 2 workers of 4)."""
-    return max(1, math.ceil(num_envs / len(os.sched_getaffinity(0))))
+    return max(1, math.ceil(num_envs / _usable_cpus()))
+
+
+def _usable_cpus() -> int:
+    """CPUs this process may run on (its affinity where the OS tells it)."""
+    affinity = getattr(os, "sched_getaffinity", None)
+    return len(affinity(0)) if affinity is not None else os.cpu_count() or 1
 
 
 def _worker_envs(factories: list[EnvFactory], ray_address: str | None,

@@ -4,7 +4,7 @@ joint, vision noise on, true-state acceptance).
 
     .venv/bin/python bench/lookahead.py [--episodes 150] [--futures 4]
                                         [--views full_state true_pose estimate start_error]
-                                        [--start-errors 0 0.25 0.5 1]
+                                        [--start-errors 0 0.25 0.5 1] [--vision-scale 1]
                                         [--out bench/results/lookahead.json]
 
 At every step of an episode the lookahead tries a few candidate actions (the controller's
@@ -29,6 +29,10 @@ so the lookahead never sees the noise to come. What the lookahead starts its twi
   lookahead replays the setpoints from the initial pose known to within a normal error of
   ``--start-errors`` times the vision noise (drawn once per episode): 0 is ``full_state``
   but for the estimator's own frames, 1 a station that starts from its first frame.
+
+``--vision-scale F`` multiplies the scenario's vision noise (mm and deg) by ``F``: the
+same questions for a finer (or coarser) camera; the controller it is paired with then
+sees through that camera too.
 
 Every episode is a tuning episode (seeds ``TUNING_SEED_BASE + j`` as in
 ``bench/headroom.py``), paired with the controller on the same episodes; the difference of
@@ -71,12 +75,19 @@ def _action(path: int, magnitude: Any) -> Action:
 
 
 class Station:
-    """An env (``make_env``, in-process plant) and the geometric controller on it."""
+    """An env (``make_env``, in-process plant) and the geometric controller on it; the
+    vision noise x ``vision_scale`` (a finer or coarser camera)."""
 
-    def __init__(self) -> None:
+    def __init__(self, vision_scale: float = 1.0) -> None:
         from twin.env import make_env
+        from twin.scenario import load_scenario
 
-        self.env = make_env(str(SCENARIO), plant="inprocess").unwrapped
+        scenario = load_scenario(SCENARIO)
+        sensing = scenario.sensing.model_copy(update={
+            "vision_noise_mm": scenario.sensing.vision_noise_mm * vision_scale,
+            "vision_noise_deg": scenario.sensing.vision_noise_deg * vision_scale})
+        scenario = scenario.model_copy(update={"sensing": sensing})
+        self.env = make_env(scenario, plant="inprocess").unwrapped
         self.max_steps = self.env.max_steps
 
     def plan(self, obs: np.ndarray) -> tuple[Action, list[Action], tuple[float, ...]]:
@@ -240,9 +251,9 @@ def _starter(sim: Station, view: str, seed: int, actions: list[Action],
 
 
 def run_view(view: str | None, episodes: int, futures: int, base: np.ndarray | None,
-             start_error: float = 0.0) -> dict[str, Any]:
+             start_error: float = 0.0, vision_scale: float = 1.0) -> dict[str, Any]:
     """The controller (``view`` None) or a lookahead view over the tuning episodes."""
-    real, sim = Station(), Station()
+    real, sim = Station(vision_scale), Station(vision_scale)
     start = time.perf_counter()
     moves, success, picks = np.zeros(episodes), np.zeros(episodes, dtype=bool), []
     for j in range(episodes):
@@ -268,16 +279,20 @@ def main() -> None:
                         help="noise draws each candidate is played with")
     parser.add_argument("--start-errors", type=float, nargs="+", default=[0.0, 0.25, 0.5, 1.0],
                         help="start_error view: the initial pose's error, x the vision noise")
+    parser.add_argument("--vision-scale", type=float, default=1.0,
+                        help="the scenario's vision noise (mm and deg) x this: another camera")
     parser.add_argument("--views", nargs="+", choices=VIEWS, default=list(VIEWS),
                         help="what the lookahead's twin starts from")
     parser.add_argument("--out", type=Path, default=OUT,
                         help="result file (default: the committed bench/results/lookahead.json)")
     args = parser.parse_args()
-    if args.episodes < 2 or args.futures < 1 or min(args.start_errors) < 0:
+    if args.episodes < 2 or args.futures < 1 or min(args.start_errors) < 0 \
+            or args.vision_scale < 0:
         parser.error(f"--episodes {args.episodes} --futures {args.futures} --start-errors "
                      f"{args.start_errors}: expected at least 2 episodes (a paired standard "
-                     "error), 1 future and errors >= 0")
-    results = {"geometric": run_view(None, args.episodes, args.futures, None)}
+                     "error), 1 future, errors >= 0 and --vision-scale >= 0")
+    results = {"geometric": run_view(None, args.episodes, args.futures, None,
+                                     vision_scale=args.vision_scale)}
     base = np.asarray(results["geometric"]["moves"])
     print(f"{'policy (tuning episodes)':34s} {'success':>8s} {'moves':>6s} {'vs geometric':>15s}")
     print(f"{'geometric':34s} {results['geometric']['success_rate']:8.1%} "
@@ -286,12 +301,13 @@ def main() -> None:
     if "start_error" in args.views:
         runs += [("start_error", e, f"lookahead_start_error_{e:g}") for e in args.start_errors]
     for view, error, name in runs:
-        r = results[name] = run_view(view, args.episodes, args.futures, base, error)
+        r = results[name] = run_view(view, args.episodes, args.futures, base, error,
+                                     args.vision_scale)
         print(f"{name:34s} {r['success_rate']:8.1%} {r['mean_moves']:6.2f} "
               f"{r['moves_minus_geometric']:+8.2f} +/- {r['paired_se']:.2f}  "
               f"({r['wall_s']:.0f} s; picks {r['picks']})", flush=True)
     out = {"episodes": args.episodes, "futures": args.futures,
-           "start_errors": args.start_errors,
+           "start_errors": args.start_errors, "vision_scale": args.vision_scale,
            "tuning_seed_base": TUNING_SEED_BASE, "candidates": [
                "controller", *(f"rotation x {s}" for s in ROTATION_SCALES), "translation",
                "translation x 1.2", "rotate x, translate y", "translate x, rotate y"],

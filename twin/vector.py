@@ -1,9 +1,12 @@
-"""Vector of environments, one worker process each, that survives crashing FMUs.
+"""Vector of environments in worker processes (one or several envs each) that survives
+crashing FMUs.
 
 A native FMU that aborts takes its whole process down. Gymnasium's ``AsyncVectorEnv``
-then fails for good; ``ProcessVectorEnv`` instead starts a fresh worker for that slot,
-logs it, and reports the interrupted episode as truncated with
-``info["failure"] = "worker_crash"``, so a long training or evaluation run continues.
+then fails for good; ``ProcessVectorEnv`` instead starts a fresh worker for the envs of
+the lost one, logs it, and reports each of their interrupted episodes as truncated with
+``info["failure"] = "worker_crash"``, so a long training or evaluation run continues. A
+worker lost during a reset is replaced and asked for the same resets once more (the same
+episodes, or a resumed run's replays) before its envs go on from new seed streams.
 
 Semantics follow Gymnasium 1.x with ``AutoresetMode.SAME_STEP``: when a sub-environment's
 episode ends, ``step`` already returns the first observation of its next episode, and the
@@ -81,7 +84,13 @@ class EnvGroup:
     number of busy processes at the number of cores."""
 
     def __init__(self, factories: Sequence[EnvFactory]) -> None:
-        self.envs = [factory() for factory in factories]
+        self.envs: list[gym.Env[Any, Any]] = []
+        try:
+            for factory in factories:
+                self.envs.append(factory())
+        except BaseException:
+            self.close()  # the envs built so far (their FMU folders)
+            raise
 
     def answer(self, conn: Connection) -> None:
         """Answer ``(command, data)`` messages on ``conn`` until ``close`` (an env's
@@ -213,9 +222,8 @@ class ProcessVectorEnv(WorkerVectorEnv):
         self._procs[g] = proc
         return parent
 
-    def _replace(self, g: int) -> list[tuple[Any, dict[str, Any]]]:
-        """Start a new worker for group ``g`` after a crash and reset its envs, each from
-        a new seed stream."""
+    def _restart(self, g: int) -> None:
+        """A new worker for group ``g`` in place of the one that died."""
         self._procs[g].join(timeout=2)
         code = self._procs[g].exitcode
         group = self.groups[g]
@@ -225,9 +233,26 @@ class ProcessVectorEnv(WorkerVectorEnv):
                     code, self.restarts[group[0]])
         self._pipes[g].close()
         self._pipes[g] = self._start(g)
-        kwargs = [{"seed": stream_seed(self._seeds[i], self.restarts[i])} for i in group]
+
+    def _replace(self, g: int) -> list[tuple[Any, dict[str, Any]]]:
+        """Start a new worker for group ``g`` after a crash and reset its envs, each from
+        a new seed stream (never the lost episodes again)."""
+        self._restart(g)
+        kwargs = [{"seed": stream_seed(self._seeds[i], self.restarts[i])}
+                  for i in self.groups[g]]
         self._pipes[g].send(("reset", kwargs))
         return self._pipes[g].recv()  # type: ignore[no-any-return]
+
+    def _reset_again(self, g: int, kwargs: list[dict[str, Any]]
+                     ) -> list[tuple[Any, dict[str, Any]]]:
+        """A worker lost during a reset: the same resets once more on a replacement (the
+        same episodes, or a resume's replays), then new seed streams if it dies again."""
+        self._restart(g)
+        try:
+            self._pipes[g].send(("reset", kwargs))
+            return self._pipes[g].recv()  # type: ignore[no-any-return]
+        except (EOFError, ConnectionResetError, BrokenPipeError):
+            return self._replace(g)
 
     def _broadcast(self, command: str, payloads: Sequence[Any],
                    lost: Callable[[int], list[Any]]) -> list[Any]:
@@ -248,7 +273,8 @@ class ProcessVectorEnv(WorkerVectorEnv):
 
     def _reset_envs(self, kwargs: list[dict[str, Any]]) -> list[tuple[Any, dict[str, Any]]]:
         per_worker = [[kwargs[i] for i in group] for group in self.groups]
-        return self._broadcast("reset", per_worker, self._replace)
+        return self._broadcast("reset", per_worker,
+                               lambda g: self._reset_again(g, per_worker[g]))
 
     def step(self, actions: Any) -> tuple[Any, np.ndarray, np.ndarray, np.ndarray,
                                           dict[str, Any]]:
@@ -262,9 +288,10 @@ class ProcessVectorEnv(WorkerVectorEnv):
         return self._gather_steps(self._broadcast("step", per_worker, lost))
 
     def close_extras(self, **kwargs: Any) -> None:
-        for pipe, proc in zip(self._pipes, self._procs, strict=True):
+        for pipe in self._pipes:  # every worker closes its envs at once
             with contextlib.suppress(BrokenPipeError, OSError):  # already gone
                 pipe.send(("close", None))
-            proc.join(timeout=5)
+        for proc, group in zip(self._procs, self.groups, strict=True):
+            proc.join(timeout=5 * len(group))
             if proc.is_alive():
                 proc.terminate()

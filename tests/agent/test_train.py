@@ -39,7 +39,7 @@ TINY = functools.partial(TinyPostureEnv, "tree", noise=0.05)
 #: 2 envs x 64 steps per update, 5 updates; small prior, 4 eval episodes every 256 steps.
 TINY_RUN: dict[str, Any] = dict(seed=1, num_envs=2, num_steps=64, eval_every=256,
                                 eval_episodes=4, env_factory=TINY, prior_sizes=(400, 100, 5),
-                                progress=False)
+                                progress=False, envs_per_worker=1)
 TINY_STEPS = 640
 
 
@@ -157,7 +157,7 @@ def test_process_vector_env_takes_per_env_reset_options() -> None:
         envs.close()
 
 
-@pytest.mark.parametrize("envs_per_worker", [1, 2])
+@pytest.mark.parametrize("envs_per_worker", [2, 3])  # one worker of both envs; K > envs
 def test_envs_grouped_into_workers_give_the_same_run(tiny_run: TrainResult, tmp_path: Path,
                                                      envs_per_worker: int) -> None:
     result = train(SCENARIO, "mappo_paper", TINY_STEPS, run_dir=tmp_path / "run",

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import functools
 import os
+from pathlib import Path
 
 import gymnasium as gym
 import numpy as np
@@ -24,6 +25,10 @@ class CountingEnv(gym.Env[np.ndarray, np.ndarray]):
 
     def reset(self, *, seed=None, options=None):  # type: ignore[no-untyped-def]
         super().reset(seed=seed)
+        marker = (options or {}).get("abort_once")
+        if marker is not None and not os.path.exists(marker):
+            open(marker, "w").close()  # the next reset with this marker goes through
+            os.abort()
         self.t = 0
         return np.array([0.0], np.float32), {"seed": seed}
 
@@ -92,5 +97,19 @@ def test_envs_sharing_a_worker_step_as_on_their_own_and_a_crash_cuts_the_group()
         assert infos["seed"][:2].tolist() == [10 + RESTART_SEED_STRIDE, 11 + RESTART_SEED_STRIDE]
         obs, *_ = vec.step(np.zeros((3, 1), np.float32))
         assert obs[:, 0].tolist() == [1.0, 1.0, 3.0]
+    finally:
+        vec.close()
+
+
+def test_a_worker_lost_in_a_reset_gets_the_same_resets_again(tmp_path: Path) -> None:
+    """The replacement repeats the lost resets (a resumed run's replays are reset options),
+    and only a second loss moves the envs to new seed streams."""
+    vec = ProcessVectorEnv([functools.partial(CountingEnv, 3)] * 3, envs_per_worker=2)
+    try:
+        marker = str(tmp_path / "aborted")
+        obs, infos = vec.reset(seed=10, options=[None, {"abort_once": marker}, None])
+        assert vec.restarts == [1, 1, 0] and os.path.exists(marker)
+        assert infos["seed"].tolist() == [10, 11, 12]  # the same episodes, not new streams
+        assert obs[:, 0].tolist() == [0.0, 0.0, 0.0]
     finally:
         vec.close()
