@@ -68,8 +68,7 @@ def add_train_parser(subparsers: Any) -> argparse.ArgumentParser:
     p.add_argument("--envs-per-worker", type=int, default=None, metavar="K",
                    help="envs per worker process or Ray actor (default: processes spread "
                         "the envs over the CPUs, e.g. 8 envs on 2 CPUs in 2 workers of 4; "
-                        "Ray actors hold one each); the run is the same for any K unless "
-                        "a worker process dies")
+                        "Ray actors hold one each); the run is the same for any K")
     p.set_defaults(func=cmd_train)
     return p
 

@@ -110,7 +110,7 @@ class ReplayRecorder(VectorWrapper):
         super().__init__(env)
         self.states: list[dict[str, Any]] = [{} for _ in range(env.num_envs)]
         self.env_s = 0.0
-        if hasattr(env, "recovery"):  # RayVectorEnv: a lost worker replays, the run goes on
+        if hasattr(env, "recovery"):  # worker backends: a lost worker replays, the run goes on
             env.recovery = self.replay_kwargs
 
     def replay_kwargs(self, i: int) -> dict[str, Any]:

@@ -12,10 +12,11 @@ installed) and ``run_dir/checkpoint.pt``. ``run_dir/config.json`` records the ru
 
 Seeds. Episode ``k`` of env ``i`` resets with ``episode_seed(seed, i, k)``, a hash in
 ``[2**62, 2**63)``; evaluation episode ``j`` uses seed ``EVAL_SEED_BASE + j`` (10 000 + j),
-so training never sees an evaluation start. A worker that crashed and was replaced
-continues from a new stream (``ProcessVectorEnv`` offsets its seed), never repeating one;
-a lost Ray actor's episodes are replayed instead (``ReplayRecorder.replay_kwargs``), so the
-run goes on as if nothing had happened (``twin.ray_vector``).
+so training never sees an evaluation start. A lost worker (process or Ray actor) has its
+envs' episodes replayed on its replacement (``ReplayRecorder.replay_kwargs``), so the run
+goes on as if nothing had happened (``twin.vector``, ``twin.ray_vector``); an episode that
+kills its worker on every replay is cut, and its envs continue from new streams (the seed
+offset by ``stream_seed``), never repeating one.
 
 Resume = deterministic replay (``agent.replay``): the checkpoint stores per env the seed of
 its current episode and the actions since its reset; on resume every worker replays them,
@@ -316,8 +317,10 @@ def train(scenario_path: str | os.PathLike[str] | Sequence[str | os.PathLike[str
     ``ray.init(address)`` (``HOST:PORT``, ``ray://HOST:PORT``, ``auto``); None (default)
     worker processes. ``envs_per_worker`` envs share a worker; None: processes spread the
     envs over this machine's CPUs (``default_envs_per_worker``), Ray actors hold one each.
-    Every backend and grouping gives the same run for a seed (unless a worker process
-    dies: its envs then go on from new seed streams, so the run depends on the grouping).
+    Every backend and grouping gives the same run for a seed, also when a worker is lost
+    (its episodes are replayed); only an episode that kills its worker on every replay
+    cuts the episodes of all envs of that worker, and from there the run depends on the
+    grouping.
     """
     algo = get_algorithm(algo_name)
     algo = dataclasses.replace(algo, **{k: v for k, v in (("history", history),

@@ -8,6 +8,13 @@ the lost one, logs it, and reports each of their interrupted episodes as truncat
 worker lost during a reset is replaced and asked for the same resets once more (the same
 episodes, or a resumed run's replays) before its envs go on from new seed streams.
 
+With ``recovery`` set (``agent.train.ReplayRecorder`` sets it), a worker lost during a
+step is not cut: its replacement resets each of its envs with ``recovery(i)``, the reset
+arguments that replay env ``i``'s episode from its seed up to the lost step, and runs the
+step again, so the run goes on as if nothing had happened (the twin is deterministic given
+the seed and the actions). If the replacement is lost too (an episode that kills its
+worker every time) or a replay does not reproduce, the episodes are cut as above.
+
 Semantics follow Gymnasium 1.x with ``AutoresetMode.SAME_STEP``: when a sub-environment's
 episode ends, ``step`` already returns the first observation of its next episode, and the
 last observation and info are in ``infos["final_obs"]`` / ``infos["final_info"]`` (with
@@ -207,6 +214,7 @@ class ProcessVectorEnv(WorkerVectorEnv):
         self._procs: list[Any] = [None] * len(self.groups)
         self._pipes: list[Connection] = []
         self.restarts = [0] * self.num_envs
+        self.recovery: Callable[[int], dict[str, Any]] | None = None
         for g in range(len(self.groups)):
             self._pipes.append(self._start(g))
         self._pipes[0].send(("spaces", None))
@@ -238,6 +246,10 @@ class ProcessVectorEnv(WorkerVectorEnv):
         """Start a new worker for group ``g`` after a crash and reset its envs, each from
         a new seed stream (never the lost episodes again)."""
         self._restart(g)
+        return self._new_streams(g)
+
+    def _new_streams(self, g: int) -> list[tuple[Any, dict[str, Any]]]:
+        """Reset group ``g``'s envs, each from a new seed stream."""
         kwargs = [{"seed": stream_seed(self._seeds[i], self.restarts[i])}
                   for i in self.groups[g]]
         self._pipes[g].send(("reset", kwargs))
@@ -281,11 +293,29 @@ class ProcessVectorEnv(WorkerVectorEnv):
         unbatched = list(gym.vector.utils.iterate(self.action_space, actions))
         per_worker = [[unbatched[i] for i in group] for group in self.groups]
 
-        def lost(g: int) -> list[StepResult]:
-            message = f"worker of envs {self.groups[g]} died; replaced"
-            return [lost_episode(obs, info, message) for obs, info in self._replace(g)]
+        return self._gather_steps(self._broadcast(
+            "step", per_worker, lambda g: self._recover_step(g, per_worker[g])))
 
-        return self._gather_steps(self._broadcast("step", per_worker, lost))
+    def _recover_step(self, g: int, actions: list[Any]) -> list[StepResult]:
+        """A worker lost during a step: replay its envs' episodes on a replacement and redo
+        the step (``recovery``); else cut the episodes."""
+        self._restart(g)
+        group = self.groups[g]
+        message = f"worker of envs {group} died; replaced"
+        if self.recovery is not None:
+            pipe = self._pipes[g]
+            try:
+                pipe.send(("reset", [self.recovery(i) for i in group]))
+                replayed = pipe.recv()
+                if not any("replay_error" in info for _, info in replayed):
+                    pipe.send(("step", actions))
+                    return pipe.recv()  # type: ignore[no-any-return]
+                log.warning("envs %s: the replay did not reproduce; their episodes are cut",
+                            group)
+            except (EOFError, ConnectionResetError, BrokenPipeError):
+                message = f"worker of envs {group} died again while replaying; replaced"
+                self._restart(g)
+        return [lost_episode(obs, info, message) for obs, info in self._new_streams(g)]
 
     def close_extras(self, **kwargs: Any) -> None:
         for pipe in self._pipes:  # every worker closes its envs at once

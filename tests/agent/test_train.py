@@ -5,6 +5,7 @@ from __future__ import annotations
 import csv
 import functools
 import json
+import logging
 import math
 import re
 import shutil
@@ -16,7 +17,7 @@ from typing import Any
 import numpy as np
 import pytest
 import torch
-from tiny_env import TinyPostureEnv
+from tiny_env import KillOnce, TinyPostureEnv
 
 from agent import cli
 from agent.mappo import ALGORITHMS
@@ -162,6 +163,22 @@ def test_envs_grouped_into_workers_give_the_same_run(tiny_run: TrainResult, tmp_
                                                      envs_per_worker: int) -> None:
     result = train(SCENARIO, "mappo_paper", TINY_STEPS, run_dir=tmp_path / "run",
                    **{**TINY_RUN, "envs_per_worker": envs_per_worker})
+    _same_parameters(tiny_run.run_dir, result.run_dir)
+    assert _strip(result.metrics) == _strip(tiny_run.metrics)
+
+
+def test_a_worker_process_lost_mid_rollout_replays_its_envs_and_the_run_is_unchanged(
+        tiny_run: TrainResult, tmp_path: Path, caplog: pytest.LogCaptureFixture) -> None:
+    """A worker holding both envs is killed in the second rollout: its replacement replays
+    both episodes from their seeds and recorded actions and redoes the step."""
+    marker = tmp_path / "killed"
+    run = {**TINY_RUN, "envs_per_worker": 2,
+           "env_factory": functools.partial(KillOnce, str(marker), 100)}
+    with caplog.at_level(logging.WARNING, logger="twin.vector"):
+        result = train(SCENARIO, "mappo_paper", TINY_STEPS, run_dir=tmp_path / "run", **run)
+    assert marker.exists()
+    died = [r.getMessage() for r in caplog.records if "died" in r.getMessage()]
+    assert len(died) == 1 and "envs [0, 1]" in died[0], died
     _same_parameters(tiny_run.run_dir, result.run_dir)
     assert _strip(result.metrics) == _strip(tiny_run.metrics)
 

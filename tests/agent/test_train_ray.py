@@ -6,7 +6,6 @@ from __future__ import annotations
 import functools
 import logging
 import os
-import signal
 from pathlib import Path
 from typing import Any
 
@@ -14,7 +13,7 @@ import numpy as np
 import pytest
 import tiny_env
 import torch
-from tiny_env import TinyPostureEnv
+from tiny_env import KillOnce, TinyPostureEnv
 
 from agent.replay import ReplayRecorder, SeededEpisodes
 from agent.train import WALL_CLOCK_COLUMNS, TrainResult, train
@@ -28,28 +27,6 @@ TINY = functools.partial(TinyPostureEnv, "tree", noise=0.05)
 RUN: dict[str, Any] = dict(seed=1, num_envs=2, num_steps=64, eval_every=256, eval_episodes=2,
                            env_factory=TINY, prior_sizes=(400, 100, 5), progress=False)
 STEPS = 384
-
-
-class KillOnce(TinyPostureEnv):
-    """The tiny env whose worker process is killed (SIGKILL) at its ``at``-th step, once
-    per ``marker`` file: a lost worker, not an episode that kills it on every replay."""
-
-    def __init__(self, marker: str, at: int) -> None:
-        super().__init__("tree", noise=0.05)
-        self.marker, self.at, self.count = marker, at, 0
-
-    def step(self, action: Any) -> Any:
-        self.count += 1
-        if self.count == self.at and self._first():
-            os.kill(os.getpid(), signal.SIGKILL)
-        return super().step(action)
-
-    def _first(self) -> bool:
-        try:  # atomic: of two workers at the same step only one is killed
-            os.close(os.open(self.marker, os.O_CREAT | os.O_EXCL))
-        except FileExistsError:
-            return False
-        return True
 
 
 class CrashAt(TinyPostureEnv):

@@ -20,6 +20,8 @@ For fast agent tests: linear (piecewise-linear for ``shaft``) dynamics, no FMU, 
 from __future__ import annotations
 
 import math
+import os
+import signal
 from typing import Any, ClassVar
 
 import gymnasium as gym
@@ -103,3 +105,25 @@ class TinyPostureEnv(gym.Env[np.ndarray, Any]):
         obs = self.state + self.noise * self.np_random.standard_normal(4) if self.noise \
             else self.state
         return np.clip(obs, -OBS_LIMITS, OBS_LIMITS).astype(np.float32)
+
+
+class KillOnce(TinyPostureEnv):
+    """The tiny env whose worker process is killed (SIGKILL) at its ``at``-th step, once
+    per ``marker`` file: a lost worker, not an episode that kills it on every replay."""
+
+    def __init__(self, marker: str, at: int) -> None:
+        super().__init__("tree", noise=0.05)
+        self.marker, self.at, self.count = marker, at, 0
+
+    def step(self, action: Any) -> Any:
+        self.count += 1
+        if self.count == self.at and self._first():
+            os.kill(os.getpid(), signal.SIGKILL)
+        return super().step(action)
+
+    def _first(self) -> bool:
+        try:  # atomic: of two workers at the same step only one is killed
+            os.close(os.open(self.marker, os.O_CREAT | os.O_EXCL))
+        except FileExistsError:
+            return False
+        return True
