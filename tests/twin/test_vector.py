@@ -25,12 +25,16 @@ class CountingEnv(gym.Env[np.ndarray, np.ndarray]):
 
     def reset(self, *, seed=None, options=None):  # type: ignore[no-untyped-def]
         super().reset(seed=seed)
-        marker = (options or {}).get("abort_once")
+        options = options or {}
+        marker = options.get("abort_once")
         if marker is not None and not os.path.exists(marker):
             open(marker, "w").close()  # the next reset with this marker goes through
             os.abort()
-        self.t = 0
-        return np.array([0.0], np.float32), {"seed": seed}
+        if options.get("abort"):
+            os.abort()
+        self.t = options.get("t", 0)  # a "replay" to step t
+        info = {"seed": seed, **({"replay_error": "diverged"} if options.get("diverge") else {})}
+        return np.array([self.t], np.float32), info
 
     def step(self, action):  # type: ignore[no-untyped-def]
         self.t += 1
@@ -111,5 +115,30 @@ def test_a_worker_lost_in_a_reset_gets_the_same_resets_again(tmp_path: Path) -> 
         assert vec.restarts == [1, 1, 0] and os.path.exists(marker)
         assert infos["seed"].tolist() == [10, 11, 12]  # the same episodes, not new streams
         assert obs[:, 0].tolist() == [0.0, 0.0, 0.0]
+    finally:
+        vec.close()
+
+
+@pytest.mark.parametrize(("recovery", "cut", "restarts"), [
+    ({"seed": 11, "options": {"t": 2}}, False, 1),  # replayed (past its abort), step redone
+    ({"seed": 11, "options": {"diverge": True}}, True, 1),  # the replay did not reproduce
+    ({"seed": 11, "options": {"abort": True}}, True, 2),  # lost again while replaying
+])
+def test_a_worker_lost_in_a_step_replays_with_recovery_or_cuts(
+        recovery: dict, cut: bool, restarts: int) -> None:  # type: ignore[type-arg]
+    vec = ProcessVectorEnv([functools.partial(CountingEnv, 3),
+                            functools.partial(CountingEnv, 5, crash_at=2)])
+    try:
+        vec.recovery = lambda i: recovery
+        vec.reset(seed=10)
+        vec.step(np.zeros((2, 1), np.float32))
+        obs, _, _, trunc, infos = vec.step(np.zeros((2, 1), np.float32))  # env 1 aborts
+        assert vec.restarts == [0, restarts] and trunc.tolist() == [False, cut]
+        if cut:
+            assert infos["final_info"]["failure"][1] == "worker_crash"
+            assert infos["seed"][1] == 11 + restarts * RESTART_SEED_STRIDE  # a new stream
+            assert obs[1, 0] == 0.0
+        else:  # the replacement's "replay" went to t = 2 and it ran the lost step (t = 3)
+            assert obs[:, 0].tolist() == [2.0, 3.0] and "final_info" not in infos
     finally:
         vec.close()
