@@ -292,7 +292,6 @@ class ProcessVectorEnv(WorkerVectorEnv):
                                           dict[str, Any]]:
         unbatched = list(gym.vector.utils.iterate(self.action_space, actions))
         per_worker = [[unbatched[i] for i in group] for group in self.groups]
-
         return self._gather_steps(self._broadcast(
             "step", per_worker, lambda g: self._recover_step(g, per_worker[g])))
 
