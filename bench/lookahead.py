@@ -286,11 +286,16 @@ def main() -> None:
     parser.add_argument("--out", type=Path, default=OUT,
                         help="result file (default: the committed bench/results/lookahead.json)")
     args = parser.parse_args()
-    if args.episodes < 2 or args.futures < 1 or min(args.start_errors) < 0 \
-            or args.vision_scale < 0:
-        parser.error(f"--episodes {args.episodes} --futures {args.futures} --start-errors "
-                     f"{args.start_errors}: expected at least 2 episodes (a paired standard "
-                     "error), 1 future, errors >= 0 and --vision-scale >= 0")
+    if args.episodes < 2:
+        parser.error(f"--episodes {args.episodes}: expected at least 2 (a paired standard "
+                     "error)")
+    if args.futures < 1:
+        parser.error(f"--futures {args.futures}: expected at least 1")
+    for name, values in (("--start-errors", args.start_errors),
+                         ("--vision-scale", [args.vision_scale])):
+        if not all(math.isfinite(v) and v >= 0 for v in values):
+            parser.error(f"{name} {' '.join(f'{v:g}' for v in values)}: expected finite "
+                         "numbers >= 0")
     results = {"geometric": run_view(None, args.episodes, args.futures, None,
                                      vision_scale=args.vision_scale)}
     base = np.asarray(results["geometric"]["moves"])
