@@ -47,7 +47,8 @@ def add_train_parser(subparsers: Any) -> argparse.ArgumentParser:
                    help="scenario YAML file(s) or a quoted glob: one policy for all")
     p.add_argument("--algo", required=True, help=f"algorithm: {ALGO_NAMES}")
     p.add_argument("--steps", type=int, default=200_000,
-                   help="environment steps in total, rounded up to whole rollouts (1024)")
+                   help="environment steps in total, rounded up to whole rollouts (1024 "
+                        "steps with 8 envs; envs x (1024 // envs) otherwise)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--envs", type=int, default=8, help="parallel envs")
     p.add_argument("--run-dir", type=Path, default=None,

@@ -17,8 +17,7 @@ so the lookahead never sees the noise to come. What the lookahead starts its twi
 
 * ``full_state``: the episode's exact state, by replaying its seed and the actions so far
   on a second twin (the twin is deterministic): pose, socket deflection, contact and
-  velocities. No station has this; it is the ceiling of any policy that acts one step
-  better than the controller.
+  velocities. No station has this; it is the ceiling of this lookahead.
 * ``true_pose``: a twin reset at the true pose: the pose is known, the socket's deflection
   and the contact history are not.
 * ``estimate``: a twin reset at the station's pose estimate: what a station that runs its
@@ -27,8 +26,11 @@ so the lookahead never sees the noise to come. What the lookahead starts its twi
   find the headroom. Given the shaft setpoints it commanded, the twin's state is a function
   of the initial pose alone (the noise changes what is seen, not what happens), so the
   lookahead replays the setpoints from the initial pose known to within a normal error of
-  ``--start-errors`` times the vision noise (drawn once per episode): 0 is ``full_state``
-  but for the estimator's own frames, 1 a station that starts from its first frame.
+  ``--start-errors`` times the vision noise (drawn once per episode). At 0 this is the
+  ``full_state`` view (the second twin's station estimate differs, as its frames have
+  their own noise, but the bolt's state is the same); 1 is a station that starts from its
+  first frame. Its failed episodes run to the step limit, so it is slow: about 20 s per
+  episode at error 1. Not in the default views.
 
 ``--vision-scale F`` multiplies the scenario's vision noise (mm and deg) by ``F``: the
 same questions for a finer (or coarser) camera; the controller it is paired with then
@@ -36,8 +38,10 @@ sees through that camera too.
 
 Every episode is a tuning episode (seeds ``TUNING_SEED_BASE + j`` as in
 ``bench/headroom.py``), paired with the controller on the same episodes; the difference of
-moves comes with its standard error. Writes ``bench/results/lookahead.json`` and prints a
-table.
+moves comes with its standard error. The controller's episodes also give the station
+estimate's error (``estimate_error_rms``: deg, deg, mm, mm, over its decisions). Writes
+``--out`` (default ``bench/results/lookahead.json``) and prints a table; the default views
+take 10-15 minutes here.
 """
 
 from __future__ import annotations
@@ -46,6 +50,7 @@ import argparse
 import contextlib
 import json
 import math
+import os
 import shlex
 import sys
 import time
@@ -65,6 +70,12 @@ ROTATION_SCALES = (0.6, 0.8, 1.2, 1.4)
 #: Moves charged for an episode that fails (more than any episode's step limit).
 FAILED_MOVES = 400.0
 VIEWS = ("full_state", "true_pose", "estimate", "start_error")
+#: Views run without ``--views`` (start_error is slow: see the module docstring).
+DEFAULT_VIEWS = ("full_state", "true_pose", "estimate")
+#: Largest ``--start-errors`` (x the vision noise): beyond it few poses are feasible.
+MAX_START_ERROR = 5.0
+#: Draws of a start guess before giving up on a feasible pose.
+MAX_DRAWS = 1000
 
 Action = dict[str, Any]
 
@@ -169,10 +180,11 @@ def start_guess(sim: Station, true_start: tuple[float, ...], error: float, seed:
     sensing = sim.env.scenario.sensing
     sd = np.array([sensing.vision_noise_deg] * 2 + [sensing.vision_noise_mm] * 2) * error
     rng = np.random.default_rng(seed)
-    while True:
+    for _ in range(MAX_DRAWS):
         pose = tuple(float(v) for v in np.asarray(true_start) + sd * rng.standard_normal(4))
         if sim.env.geometry.pose_is_feasible(*pose):
             return pose
+    raise RuntimeError(f"start error {error:g}: no feasible pose in {MAX_DRAWS} draws")
 
 
 @contextlib.contextmanager
@@ -187,9 +199,11 @@ def _scripted_move(env: Any, move: np.ndarray) -> Iterator[None]:
 
 
 def play_episode(real: Station, sim: Station, seed: int, view: str | None, futures: int,
-                 start_error: float = 0.0) -> tuple[float, bool, list[int]]:
+                 start_error: float = 0.0, errors: list[np.ndarray] | None = None
+                 ) -> tuple[float, bool, list[int]]:
     """One tuning episode on ``real``: the controller (``view`` None) or the lookahead from
-    ``view``; its moves, success and the candidate picked at each step."""
+    ``view``; its moves, success and the candidate picked at each step. ``errors`` gets the
+    station estimate's error (estimate - true pose) at each decision."""
     obs, info = real.env.reset(seed=seed)
     actions: list[Action] = []
     picks: list[int] = []
@@ -197,6 +211,8 @@ def play_episode(real: Station, sim: Station, seed: int, view: str | None, futur
     guess = start_guess(sim, tuple(info["pose"]), start_error, seed)
     while True:
         own, candidates, estimate = real.plan(obs)
+        if errors is not None:
+            errors.append(np.subtract(estimate, info["pose"]))
         action = own
         if view is not None:
             start = _starter(sim, view, seed, actions, setpoints, info, estimate, guess)
@@ -256,13 +272,16 @@ def run_view(view: str | None, episodes: int, futures: int, base: np.ndarray | N
     real, sim = Station(vision_scale), Station(vision_scale)
     start = time.perf_counter()
     moves, success, picks = np.zeros(episodes), np.zeros(episodes, dtype=bool), []
+    errors: list[np.ndarray] = []
     for j in range(episodes):
         moves[j], success[j], p = play_episode(real, sim, TUNING_SEED_BASE + j, view, futures,
-                                               start_error)
+                                               start_error, errors)
         picks += p
     out: dict[str, Any] = {"mean_moves": float(moves.mean()),
                            "success_rate": float(success.mean()),
                            "wall_s": time.perf_counter() - start}
+    if view is None:  # deg, deg, mm, mm
+        out["estimate_error_rms"] = np.sqrt(np.mean(np.square(errors), axis=0)).tolist()
     if base is not None:
         diff = moves - base
         out |= {"moves_minus_geometric": float(diff.mean()),
@@ -272,8 +291,18 @@ def run_view(view: str | None, episodes: int, futures: int, base: np.ndarray | N
     return out
 
 
+def _writable(folder: Path) -> bool:
+    """``folder`` exists (made if need be) and is writable."""
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+    except OSError:
+        return False
+    return os.access(folder, os.W_OK)
+
+
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--episodes", type=int, default=150, help="tuning episodes")
     parser.add_argument("--futures", type=int, default=4,
                         help="noise draws each candidate is played with")
@@ -281,7 +310,7 @@ def main() -> None:
                         help="start_error view: the initial pose's error, x the vision noise")
     parser.add_argument("--vision-scale", type=float, default=1.0,
                         help="the scenario's vision noise (mm and deg) x this: another camera")
-    parser.add_argument("--views", nargs="+", choices=VIEWS, default=list(VIEWS),
+    parser.add_argument("--views", nargs="+", choices=VIEWS, default=list(DEFAULT_VIEWS),
                         help="what the lookahead's twin starts from")
     parser.add_argument("--out", type=Path, default=OUT,
                         help="result file (default: the committed bench/results/lookahead.json)")
@@ -296,6 +325,11 @@ def main() -> None:
         if not all(math.isfinite(v) and v >= 0 for v in values):
             parser.error(f"{name} {' '.join(f'{v:g}' for v in values)}: expected finite "
                          "numbers >= 0")
+    if max(args.start_errors) > MAX_START_ERROR:
+        parser.error(f"--start-errors {max(args.start_errors):g}: expected at most "
+                     f"{MAX_START_ERROR:g} (x the vision noise)")
+    if args.out.is_dir() or not _writable(args.out.parent):
+        parser.error(f"--out {args.out}: expected a file path in a writable folder")
     results = {"geometric": run_view(None, args.episodes, args.futures, None,
                                      vision_scale=args.vision_scale)}
     base = np.asarray(results["geometric"]["moves"])
@@ -312,12 +346,12 @@ def main() -> None:
               f"{r['moves_minus_geometric']:+8.2f} +/- {r['paired_se']:.2f}  "
               f"({r['wall_s']:.0f} s; picks {r['picks']})", flush=True)
     out = {"episodes": args.episodes, "futures": args.futures,
-           "start_errors": args.start_errors, "vision_scale": args.vision_scale,
+           "start_errors": args.start_errors if "start_error" in args.views else None,
+           "vision_scale": args.vision_scale,
            "tuning_seed_base": TUNING_SEED_BASE, "candidates": [
                "controller", *(f"rotation x {s}" for s in ROTATION_SCALES), "translation",
                "translation x 1.2", "rotate x, translate y", "translate x, rotate y"],
            "results": results, "command": shlex.join(["python", *sys.argv])}
-    args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps(out, indent=2) + "\n")
     print(f"wrote {args.out}")
 
