@@ -101,38 +101,45 @@ class Station:
         self.env = make_env(scenario, plant="inprocess").unwrapped
         self.max_steps = self.env.max_steps
 
-    def plan(self, obs: np.ndarray) -> tuple[Action, list[Action], tuple[float, ...]]:
-        """The controller's action, the lookahead's candidates (the controller's first) and
-        the pose estimate, for observation ``obs``."""
-        from twin.actions import ROTATE, TRANSLATE
-        from twin.controllers import geometric_batch
+    def _controller(self, obs: np.ndarray
+                    ) -> tuple[int, np.ndarray, np.ndarray, tuple[float, ...]]:
+        """The controller's path, rotation and translation magnitudes, and the estimate."""
+        from twin.controllers import context_row, geometric_batch
 
         layout = self.env.layout
         context = layout.context(obs)
         estimate = tuple(layout.best_estimate(obs, context))
-        paths, rotate, translate = geometric_batch(
-            np.asarray([estimate]), np.array([[getattr(context, f) for f in _fields()]]))
-        path, rot, tra = int(paths[0]), rotate[0], translate[0]
+        paths, rotate, translate = geometric_batch(np.asarray([estimate]),
+                                                   context_row(context))
+        return int(paths[0]), rotate[0], translate[0], estimate
+
+    def own(self, obs: np.ndarray) -> Action:
+        """The controller's action for observation ``obs``."""
+        from twin.actions import ROTATE
+
+        path, rot, tra, _ = self._controller(obs)
+        return _action(path, rot if path == ROTATE else tra)
+
+    def plan(self, obs: np.ndarray) -> tuple[list[Action], tuple[float, ...]]:
+        """The lookahead's candidates (the controller's own first) and the pose estimate,
+        for observation ``obs``."""
+        from twin.actions import ROTATE, TRANSLATE
+
+        path, rot, tra, estimate = self._controller(obs)
         own = _action(path, rot if path == ROTATE else tra)
         candidates = [own, *(_action(ROTATE, rot * s) for s in ROTATION_SCALES),
                       _action(TRANSLATE, tra), _action(TRANSLATE, tra * 1.2),
                       _action(1, [rot[0], tra[1]]), _action(2, [tra[0], rot[1]])]
-        return own, candidates, estimate
+        return candidates, estimate
 
     def finish(self, obs: np.ndarray, info: dict[str, Any], steps: int) -> float:
         """Moves to the end of the episode with the controller from here (``steps``
         taken); ``FAILED_MOVES`` if it fails."""
         while True:
-            obs, _, terminated, truncated, info = self.env.step(self.plan(obs)[0])
+            obs, _, terminated, truncated, info = self.env.step(self.own(obs))
             steps += 1
             if terminated or truncated:
                 return float(steps) if info["success"] else FAILED_MOVES
-
-
-def _fields() -> tuple[str, ...]:
-    from twin.observation import CONTEXT_FIELDS
-
-    return CONTEXT_FIELDS
 
 
 Start = Callable[[int], tuple[np.ndarray, dict[str, Any], int] | None]
@@ -210,10 +217,10 @@ def play_episode(real: Station, sim: Station, seed: int, view: str | None, futur
     setpoints: list[tuple[float, float]] = []
     guess = start_guess(sim, tuple(info["pose"]), start_error, seed)
     while True:
-        own, candidates, estimate = real.plan(obs)
+        candidates, estimate = real.plan(obs)
         if errors is not None:
             errors.append(np.subtract(estimate, info["pose"]))
-        action = own
+        action = candidates[0]  # the controller's own
         if view is not None:
             start = _starter(sim, view, seed, actions, setpoints, info, estimate, guess)
             moves = [real.env.shaft_move_mm(c) for c in candidates]

@@ -94,7 +94,7 @@ def _scaled(values: np.ndarray, scale: np.ndarray) -> np.ndarray:
 def geometric_magnitudes(estimate: Pose, context: JointContext, overshoot: float = OVERSHOOT
                          ) -> tuple[np.ndarray, np.ndarray]:
     """``geometric_batch``'s ``ROTATE`` and ``TRANSLATE`` magnitudes of one state."""
-    _, rotate, translate = geometric_batch(np.asarray([estimate]), _context_row(context),
+    _, rotate, translate = geometric_batch(np.asarray([estimate]), context_row(context),
                                            overshoot=overshoot)
     return rotate[0], translate[0]
 
@@ -103,13 +103,14 @@ def geometric_action(estimate: Pose, context: JointContext,
                      tilt_threshold: float = GEOMETRIC_THRESHOLD, overshoot: float = OVERSHOOT
                      ) -> dict[str, Any]:
     """The contact-aware controller's tree action (see the module docstring)."""
-    paths, rotate, translate = geometric_batch(np.asarray([estimate]), _context_row(context),
+    paths, rotate, translate = geometric_batch(np.asarray([estimate]), context_row(context),
                                                tilt_threshold, overshoot)
     path = int(paths[0])
     return {"path": path, "magnitude": rotate[0] if path == ROTATE else translate[0]}
 
 
-def _context_row(context: JointContext) -> np.ndarray:
+def context_row(context: JointContext) -> np.ndarray:
+    """``context`` as ``geometric_batch``'s one-row context batch, float [1, 13]."""
     return np.array([[getattr(context, name) for name in CONTEXT_FIELDS]])
 
 
@@ -127,5 +128,6 @@ def control(name: str, obs: np.ndarray, layout: ObservationLayout) -> dict[str, 
     return controller(layout.best_estimate(obs, context), context)
 
 
-__all__ = ["CONTROLLERS", "GEOMETRIC_THRESHOLD", "OVERSHOOT", "TILT_THRESHOLD", "control",
+__all__ = ["CONTROLLERS", "GEOMETRIC_THRESHOLD", "OVERSHOOT", "TILT_THRESHOLD", "context_row",
+           "control",
            "geometric_action", "geometric_batch", "geometric_magnitudes", "rule_action"]
