@@ -80,8 +80,8 @@ RESULT_COLUMNS: tuple[str, ...] = (
     "success", "steps", "time_to_seat_s", "accepted", "false_accept",
     *(f"final_{n}" for n in POSE_NAMES), "final_tilt_max_deg", "final_offset_radial_mm",
     *(f"final_meas_{n}" for n in POSE_NAMES), *(f"final_est_{n}" for n in POSE_NAMES),
-    "peak_wall_force_n", "jam", "shaft_travel_mm", "failure", "episode_return",
-    "tilt_tol_deg", "offset_tol_mm", "plant",
+    "peak_wall_force_n", "jam", "shaft_travel_mm", "travel_limited_moves", "failure",
+    "episode_return", "tilt_tol_deg", "offset_tol_mm", "plant",
 )
 TRAJECTORY_COLUMNS: tuple[str, ...] = ("episode_id", "scenario", "episode", "step", *POSE_NAMES)
 MANIFEST = "evaluation.json"
@@ -217,7 +217,7 @@ def run_episode(env: Any, policy: Policy, scenario: Scenario, task: EvalTask, ep
     obs, info = env.reset(seed=seed, options=options)
     initial = info["pose"]
     poses = [initial]
-    peak, travel, total = float(info["wall_force_n"]), 0.0, 0.0
+    peak, travel, total, limited = float(info["wall_force_n"]), 0.0, 0.0, 0
     shaft = np.asarray(info["shaft_mm"], dtype=float)
     steps, done = 0, False
     while not done:  # the env ends every episode (success, failure, max_steps, a fault)
@@ -228,6 +228,7 @@ def run_episode(env: Any, policy: Policy, scenario: Scenario, task: EvalTask, ep
         new_shaft = np.asarray(info["shaft_mm"], dtype=float)
         travel += float(np.hypot(*(new_shaft - shaft)))
         shaft = new_shaft
+        limited += bool(info.get("travel_limited", False))
     success = bool(info["success"])
     failure = None if success else (info["failure"] or "time_limit")
     mode = "" if task.acceptance == "scenario" else f"@{task.acceptance}"
@@ -244,7 +245,7 @@ def run_episode(env: Any, policy: Policy, scenario: Scenario, task: EvalTask, ep
         **_pose_dict("final_", info["pose"]), **_pose_summary("final_", info["pose"]),
         **_pose_dict("final_meas_", info["frame"]), **_pose_dict("final_est_", info["estimate"]),
         "peak_wall_force_n": peak, "jam": failure == "jam", "shaft_travel_mm": travel,
-        "failure": failure, "episode_return": total,
+        "travel_limited_moves": limited, "failure": failure, "episode_return": total,
         "tilt_tol_deg": scenario.episode.tilt_tol_deg,
         "offset_tol_mm": scenario.episode.offset_tol_mm, "plant": task.plant,
     }
@@ -619,17 +620,19 @@ def evaluate(cfg: EvalConfig, backend: Backend, progress: bool = True) -> EvalRu
 
 
 def summary_table(results: pd.DataFrame) -> str:
-    """Success rate, mean moves, jams and false accepts per policy, acceptance rule and
-    scenario, as printed at the end."""
+    """Success rate, mean moves, jams, false accepts and the episodes whose stage reached its
+    travel limit, per policy, acceptance rule and scenario, as printed at the end."""
     grouped = results.groupby(["policy", "acceptance", "scenario"], sort=False).agg(
         episodes=("success", "size"), success=("success", "mean"), steps=("steps", "mean"),
-        jams=("jam", "sum"), false=("false_accept", "sum"))
+        jams=("jam", "sum"), false=("false_accept", "sum"),
+        limited=("travel_limited_moves", lambda moves: int((moves > 0).sum())))
     lines = [f"{'policy':16} {'acceptance':10} {'scenario':24} {'episodes':>8} {'success':>8} "
-             f"{'mean moves':>10} {'jams':>5} {'false acc':>9}"]
+             f"{'mean moves':>10} {'jams':>5} {'false acc':>9} {'at travel limit':>15}"]
     for r in grouped.itertuples():
         policy, acceptance, scenario = r.Index
         lines.append(f"{policy!s:16} {acceptance!s:10} {scenario!s:24} {int(r.episodes):8d} "
-                     f"{r.success:8.1%} {r.steps:10.1f} {int(r.jams):5d} {int(r.false):9d}")
+                     f"{r.success:8.1%} {r.steps:10.1f} {int(r.jams):5d} {int(r.false):9d} "
+                     f"{int(r.limited):15d}")
     return "\n".join(lines)
 
 

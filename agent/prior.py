@@ -143,8 +143,8 @@ def draw_prior_states(scenario: Scenario, n: int, rng: np.random.Generator
             pose = _mid_correction(pose, rng, scenario)
         true[k] = pose
     sn = scenario.sensing
-    sigma = np.array([sn.vision_noise_deg, sn.vision_noise_deg,
-                      sn.vision_noise_mm, sn.vision_noise_mm])
+    sigma = np.array([sn.frame_noise_deg, sn.frame_noise_deg,
+                      sn.frame_noise_mm, sn.frame_noise_mm])
     return true, true + sigma * rng.standard_normal((n, N_FEATURES))
 
 

@@ -86,7 +86,8 @@ def outcome(results: pd.DataFrame) -> pd.Series:
 
 
 def compare(results: pd.DataFrame, by: Sequence[str]) -> pd.DataFrame:
-    """Per group: episodes, success rate and its CI, steps, final errors, jam rate."""
+    """Per group: episodes, success rate and its CI, steps, final errors, jam rate, the
+    share of episodes whose stage reached its travel limit."""
     rows = []
     for key, g in results.groupby(list(by), sort=False):
         n, k = len(g), int(g["success"].sum())
@@ -101,6 +102,9 @@ def compare(results: pd.DataFrame, by: Sequence[str]) -> pd.DataFrame:
                      "jam_rate": g["jam"].astype(bool).mean(),
                      "false_accept_rate": (g["false_accept"].astype(bool).mean()
                                            if "false_accept" in g else 0.0),
+                     # (results written before the column existed: unknown)
+                     "travel_limited_rate": ((g["travel_limited_moves"] > 0).mean()
+                                             if "travel_limited_moves" in g else math.nan),
                      "mean_peak_force_n": g["peak_wall_force_n"].mean()})
     return pd.DataFrame(rows)
 
@@ -447,6 +451,7 @@ TABLE_COLUMNS = (
     ("mean_final_tilt_deg", "mean final max |θ| (deg)", "{:.3f}"),
     ("mean_final_offset_mm", "mean final radial S (mm)", "{:.3f}"),
     ("jam_rate", "jam rate", "{:.1%}"), ("false_accept_rate", "false accepts", "{:.1%}"),
+    ("travel_limited_rate", "at the travel limit", "{:.1%}"),
     ("mean_peak_force_n", "mean peak wall force (N)", "{:.1f}"),
 )
 

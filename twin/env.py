@@ -23,10 +23,12 @@ repeats the previous one and the estimator skips it.
 (the six primitives summed) and ``shaft`` (plain ``dx, dy``); ``twin.actions`` gives the
 spaces and what each action asks of the shaft under the scenario's ``rotation_model``
 (``contact``: the contact-aware joint model on the station's estimate; ``lever``: the
-earlier lever-only reading). Setpoints are clipped to ``shaft_travel_max_mm`` round the
-engagement position. With ``controller`` (a controller FMU or mapping file, ``fmu`` plant)
-the action is ignored: the controller FMU in the co-simulation gets each newest vision frame
-and sets the shaft setpoint itself (``twin.plant.FmuPlant.step_controlled``).
+earlier lever-only reading). Setpoints are scaled back onto the circle of
+``shaft_travel_max_mm`` round the engagement position (the stage's travel);
+``info["travel_limited"]`` says when a step's setpoint was. With ``controller`` (a
+controller FMU or mapping file, ``fmu`` plant) the action is ignored: the controller FMU in
+the co-simulation gets each newest vision frame and sets the shaft setpoint itself
+(``twin.plant.FmuPlant.step_controlled``).
 
 ## Reward
 ``scenario.episode.reward`` of ``twin.rewards`` on the posture loss (2-norm of the true
@@ -115,7 +117,7 @@ def joint_context(scenario: Scenario) -> JointContext:
         scenario.geometry(), bearing_gap_mm=BEARING_GAP_MM, springback_deg=springback,
         tilt_tol_deg=ep.tilt_tol_deg, offset_tol_mm=ep.offset_tol_mm,
         max_move_mm=ep.max_shaft_move_mm, max_tilt_step_deg=ep.max_tilt_step_deg,
-        noise_mm=sn.vision_noise_mm, noise_deg=sn.vision_noise_deg,
+        noise_mm=sn.frame_noise_mm, noise_deg=sn.frame_noise_deg,
         wall_friction=scenario.joint.friction_wall,
         servo_saturation_mm=st.servo_v_max_mm_s / st.servo_kp_per_s)
 
@@ -180,6 +182,7 @@ class BoltPostureEnv(gym.Env[np.ndarray, Any]):
         self._moves: deque[tuple[float, float]] = deque(maxlen=history)
         self.dropped = False
         self._head0 = np.zeros(2)
+        self._travel_limited = False
 
     # ----------------------------------------------------------------- scenarios
     @property
@@ -197,8 +200,8 @@ class BoltPostureEnv(gym.Env[np.ndarray, Any]):
         self.geometry = joint.scenario.geometry()
         self.plant: Plant = joint.plant
         self.estimator = PoseEstimator(joint.context.kinematics(),
-                                       joint.scenario.sensing.vision_noise_deg,
-                                       joint.scenario.sensing.vision_noise_mm,
+                                       joint.scenario.sensing.frame_noise_deg,
+                                       joint.scenario.sensing.frame_noise_mm,
                                        joint.context.springback_deg)
 
     @property
@@ -237,6 +240,7 @@ class BoltPostureEnv(gym.Env[np.ndarray, Any]):
         self._last = self.plant.reset(pose)
         self._head0 = np.array(pose[2:])
         self._setpoint = np.zeros(2)
+        self._travel_limited = False
         self._steps = 0
         self._frames.clear()
         self._moves.clear()
@@ -297,7 +301,8 @@ class BoltPostureEnv(gym.Env[np.ndarray, Any]):
         """Take ``setpoint`` (scaled back onto the travel circle); returns the applied move."""
         travel = self.scenario.episode.shaft_travel_max_mm
         radius = float(np.hypot(*setpoint))
-        if limit and radius > travel:
+        self._travel_limited = limit and radius > travel
+        if self._travel_limited:
             setpoint *= travel / radius
         applied = (float(setpoint[0] - self._setpoint[0]), float(setpoint[1] - self._setpoint[1]))
         self._setpoint = setpoint
@@ -336,10 +341,14 @@ class BoltPostureEnv(gym.Env[np.ndarray, Any]):
         return None
 
     def _measure(self, out: PlantOutputs) -> Pose:
-        """Vision frame: true pose + calibration bias + noise; a lost frame repeats the
-        previous one (``self.dropped`` tells)."""
+        """Vision frame: true pose + calibration bias + noise (the mean of
+        ``frames_averaged`` frames' noise); a lost frame repeats the previous one
+        (``self.dropped`` tells)."""
         sn = self.scenario.sensing
         noise = self.np_random.standard_normal(4)  # drawn always: same stream either way
+        if sn.frames_averaged > 1:  # one frame: exactly the draws of before the option
+            extra = self.np_random.standard_normal((sn.frames_averaged - 1, 4))
+            noise = (noise + extra.sum(axis=0)) / sn.frames_averaged
         self.dropped = (bool(self._frames) and sn.dropout_probability > 0
                         and bool(self.np_random.random() < sn.dropout_probability))
         if self.dropped:
@@ -364,6 +373,7 @@ class BoltPostureEnv(gym.Env[np.ndarray, Any]):
             "estimate": tuple(self.estimator.pose),
             "estimate_sd": tuple(self.estimator.sigma.tolist()),
             "shaft_set_mm": tuple(float(v) for v in self._setpoint),
+            "travel_limited": self._travel_limited,
             "move_mm": self._moves[0] if self._moves else (0.0, 0.0),
             "shaft_mm": out.shaft_xy_mm, "wall_force_n": out.wall_force_n,
             "bearing_force_n": out.bearing_force_n,

@@ -56,6 +56,7 @@ from twin.vector import (
     StepResult,
     WorkerVectorEnv,
     lost_episode,
+    replay_and_redo,
     stream_seed,
     worker_groups,
 )
@@ -365,11 +366,10 @@ class RayVectorEnv(WorkerVectorEnv):
         self._replace(g, reason)
         if self.recovery is not None:
             try:
-                replayed = self._call(g, "reset", [self.recovery(i) for i in self.groups[g]])
-                if not any("replay_error" in info for _, info in replayed):
-                    return self._call(g, "step", actions)
-                log.warning("envs %s: the replay did not reproduce; their episodes are cut",
-                            self.groups[g])
+                redone = replay_and_redo(lambda command, payload: self._call(g, command, payload),
+                                         self.groups[g], self.recovery, actions)
+                if redone is not None:
+                    return redone
             except _Lost as lost:
                 reason = f"lost again while replaying: {lost.reason}"
                 self._replace(g, reason)

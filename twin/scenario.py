@@ -12,6 +12,7 @@ Units are part of the field names (``_mm``, ``_deg``, ``_s``...). Poses follow
 
 from __future__ import annotations
 
+import math
 import os
 import re
 from collections.abc import Callable
@@ -47,6 +48,8 @@ MAX_DRAWS = 10_000
 STEP_MULTIPLE_RTOL = 1e-9
 #: Upper bound of ``episode.max_steps`` (500 s simulated at the default 0.05 s step).
 MAX_EPISODE_STEPS = 10_000
+#: Upper bound of ``sensing.frames_averaged`` (a second of a 1 kHz camera per move).
+MAX_FRAMES_AVERAGED = 1000
 #: Pose tables: at most this many bytes (50 MB) and rows; larger files are refused unread.
 MAX_TABLE_BYTES = 50_000_000
 MAX_TABLE_ROWS = 1_000_000
@@ -377,7 +380,21 @@ class SensingConfig(_Section):
     vision_bias_deg: float = 0.0
     """Calibration bias added to both measured angles."""
     dropout_probability: float = Field(0.0, ge=0, lt=1)
-    """Chance that a frame is lost; the agent then sees the previous measurement again."""
+    """Chance that a measurement is lost; the agent then sees the previous one again."""
+    frames_averaged: int = Field(1, ge=1, le=MAX_FRAMES_AVERAGED)
+    """Vision frames averaged into each measurement (at the start and after every move, the
+    bolt at rest): the noise falls by sqrt(frames_averaged), the bias does not; each extra
+    frame costs the station camera time (not simulated)."""
+
+    @property
+    def frame_noise_mm(self) -> float:
+        """Standard deviation of the measured offsets the station uses (averaged frames)."""
+        return self.vision_noise_mm / math.sqrt(self.frames_averaged)
+
+    @property
+    def frame_noise_deg(self) -> float:
+        """Standard deviation of the measured angles the station uses (averaged frames)."""
+        return self.vision_noise_deg / math.sqrt(self.frames_averaged)
 
 
 class EpisodeConfig(_Section):
@@ -395,7 +412,8 @@ class EpisodeConfig(_Section):
     max_tilt_step_deg: float = Field(2.0, gt=0)
     """Largest tilt change a rotation action (M_x, M_y) asks for per step."""
     shaft_travel_max_mm: float = Field(3.0, gt=0)
-    """Shaft setpoints are clipped to this distance from the engagement position."""
+    """The stage's travel: setpoints are scaled back onto this distance from the engagement
+    position."""
     jam_force_n: float = Field(60.0, gt=0)
     """Hole-wall contact force above which the bolt counts as jammed (failure)."""
     step_time_s: float = Field(0.05, gt=0)

@@ -62,6 +62,19 @@ def lost_episode(obs: Any, reset_info: dict[str, Any], error: str
                                    "final_info": {"failure": "worker_crash", "error": error}}
 
 
+def replay_and_redo(call: Callable[[str, Any], Any], group: Sequence[int],
+                    recovery: Callable[[int], Any], actions: list[Any]) -> list[Any] | None:
+    """On a replacement worker: reset ``group``'s envs to their episodes' replays
+    (``recovery``), then redo the step with ``actions``; None if a replay did not reproduce.
+    ``call(command, payload)`` is the backend's round trip; losing the worker again raises
+    whatever it raises."""
+    replayed = call("reset", [recovery(i) for i in group])
+    if any("replay_error" in info for _, info in replayed):
+        log.warning("envs %s: the replay did not reproduce; their episodes are cut", group)
+        return None
+    return call("step", actions)  # type: ignore[no-any-return]
+
+
 def stream_seed(seed: int | None, restarts: int) -> int | None:
     """Reset seed of a replacement worker: offset, so it never replays the crashed episode."""
     return None if seed is None else seed + RESTART_SEED_STRIDE * restarts
@@ -303,14 +316,15 @@ class ProcessVectorEnv(WorkerVectorEnv):
         message = f"worker of envs {group} died; replaced"
         if self.recovery is not None:
             pipe = self._pipes[g]
+
+            def call(command: str, payload: Any) -> Any:
+                pipe.send((command, payload))
+                return pipe.recv()
+
             try:
-                pipe.send(("reset", [self.recovery(i) for i in group]))
-                replayed = pipe.recv()
-                if not any("replay_error" in info for _, info in replayed):
-                    pipe.send(("step", actions))
-                    return pipe.recv()  # type: ignore[no-any-return]
-                log.warning("envs %s: the replay did not reproduce; their episodes are cut",
-                            group)
+                redone = replay_and_redo(call, group, self.recovery, actions)
+                if redone is not None:
+                    return redone
             except (EOFError, ConnectionResetError, BrokenPipeError):
                 message = f"worker of envs {group} died again while replaying; replaced"
                 self._restart(g)

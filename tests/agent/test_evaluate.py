@@ -45,7 +45,8 @@ REQUIRED_COLUMNS = [
     "final_meas_theta_yz_deg", "final_meas_s_x_mm", "final_meas_s_y_mm",
     "final_est_theta_xz_deg", "final_est_theta_yz_deg", "final_est_s_x_mm", "final_est_s_y_mm",
     "acceptance", "accepted", "false_accept",
-    "peak_wall_force_n", "jam", "shaft_travel_mm", "failure", "tilt_tol_deg", "offset_tol_mm",
+    "peak_wall_force_n", "jam", "shaft_travel_mm", "travel_limited_moves", "failure",
+    "tilt_tol_deg", "offset_tol_mm",
 ]
 POSE = ["theta_xz_deg", "theta_yz_deg", "s_x_mm", "s_y_mm"]
 
@@ -105,6 +106,10 @@ def test_result_values_are_consistent(results: pd.DataFrame) -> None:
     assert (inside == seated).all()
     assert (results["peak_wall_force_n"] >= 0).all()
     assert (results["shaft_travel_mm"] > 0).all()
+    # Within the default 3 mm of travel every setpoint fits (the stage moves <= 0.6 mm a
+    # step); moves counted at the limit are at most the episode's moves.
+    assert (results["travel_limited_moves"] >= 0).all()
+    assert (results["travel_limited_moves"] <= results["steps"]).all()
     # The random policy drives the bolt into the wall: jams show a peak above the limit.
     jams = results[results["jam"]]
     assert len(jams) > 0 and (jams["peak_wall_force_n"] > 60.0).all()
@@ -146,6 +151,31 @@ def test_table_rows_wrap_round(tmp_path: Path) -> None:
     assert run.results["seed"].tolist() == [7, 8, 9]
     first = run.results[[f"init_{n}" for n in POSE]].to_numpy(float)
     np.testing.assert_allclose(first[0], first[2])
+
+
+def test_moves_at_the_travel_limit_are_counted(tmp_path: Path) -> None:
+    # The same episodes with the stage's travel cut to 0.4 mm and with the shipped 3 mm.
+    counts = {}
+    for travel in (0.4, 3.0):
+        scenario = tmp_path / f"travel_{travel}.yaml"
+        scenario.write_text(f"name: travel\nepisode:\n  shaft_travel_max_mm: {travel}\n")
+        run = evaluate(EvalConfig(["rule"], [str(scenario)], 2, tmp_path / f"out{travel}",
+                                  plant="inprocess", seed=3), InlineBackend(), progress=False)
+        counts[travel] = run.results["travel_limited_moves"].tolist()
+    # Replayed by hand: the env's own flag, step by step.
+    env = BoltPostureEnv(str(tmp_path / "travel_0.4.yaml"), plant="inprocess")
+    by_hand = []
+    for seed in (3, 4):
+        obs, _ = env.reset(seed=seed)
+        limited, done = 0, False
+        while not done:
+            obs, _, terminated, truncated, info = env.step(
+                rule_action(env.layout.best_estimate(obs), env.context))
+            limited, done = limited + info["travel_limited"], terminated or truncated
+        by_hand.append(limited)
+    env.close()
+    assert counts[0.4] == by_hand and sum(by_hand) > 0
+    assert counts[3.0] == [0, 0]
 
 
 def test_trajectories_hold_every_step(evaluated: Path, results: pd.DataFrame) -> None:

@@ -242,6 +242,72 @@ def test_the_env_truncates_at_max_steps_itself() -> None:
     env.close()
 
 
+def with_sensing(scenario: Scenario, **sensing: object) -> Scenario:
+    return scenario.model_copy(update={"sensing": scenario.sensing.model_copy(update=sensing)})
+
+
+@pytest.mark.parametrize("frames", [1, 16])
+def test_averaged_frames_cut_the_noise_by_their_square_root(frames: int) -> None:
+    scenario = with_sensing(SCENARIO, frames_averaged=frames, vision_bias_mm=0.05)
+    env = BoltPostureEnv(scenario, plant="inprocess")
+    pose = (0.5, -0.3, 0.2, -0.1)
+    errors = []
+    for seed in range(300):
+        _, info = env.reset(seed=seed, options={"pose": pose})
+        errors.append(np.subtract(info["frame"], info["pose"]))
+    errors = np.array(errors)
+    sigma = np.array([0.05, 0.05, 0.1, 0.1]) / math.sqrt(frames)
+    # 300 draws: the sample deviation is within 10 % (about 2.5 standard errors)
+    np.testing.assert_allclose(errors.std(axis=0), sigma, rtol=0.1)
+    np.testing.assert_allclose(errors[:, 2:].mean(axis=0), 0.05, atol=3 * sigma[2] / 17)
+    # what the station is told and what its filter assumes: the averaged frame's noise
+    assert (env.context.noise_mm, env.context.noise_deg) == pytest.approx((sigma[2], sigma[0]))
+    assert (env.estimator.sigma_mm, env.estimator.sigma_deg) == pytest.approx(
+        (sigma[2], sigma[0]))
+    env.close()
+
+
+#: Vision frames of the default env, seed 11, geometric controller, as recorded at commit
+#: 464dc7c (before ``frames_averaged`` existed).
+FRAMES_SEED_11 = [
+    (0.9786464725175441, -0.0014252942876071678, 0.4195819094385427, -0.00816625972475634),
+    (0.9656615759917119, 0.03355470892065953, -0.26896707146380877, -0.05922774661301144),
+    (-0.07594938624476828, 0.10441559718070069, -0.6593935456713517, 0.025658575546801992),
+    (0.09588399786413723, 0.10911505174499261, -0.0803450642221852, 0.0365879610932304)]
+
+
+def test_one_frame_keeps_the_episodes_of_before() -> None:
+    env = BoltPostureEnv(with_sensing(SCENARIO, frames_averaged=1), plant="inprocess")
+    obs, info = env.reset(seed=11)
+    frames = [info["frame"]]
+    for _ in range(3):
+        obs, _, _, _, info = env.step(geometric_action(env.layout.best_estimate(obs),
+                                                       env.context))
+        frames.append(info["frame"])
+    assert frames == FRAMES_SEED_11  # to the last bit
+    env.close()
+
+
+def test_setpoints_stay_on_the_travel_circle_and_say_so() -> None:
+    # Travel 0.5 mm; the default joint's full-scale shaft move is 0.6 mm per axis.
+    env = BoltPostureEnv(with_episode(SCENARIO, shaft_travel_max_mm=0.5), action_type="shaft",
+                         plant="inprocess")
+    env.reset(seed=0, options={"pose": (0.0, 0.0, 0.0, 0.0)})
+    _, _, _, _, info = env.step(np.array([0.25, -0.25], np.float32))  # 0.21 mm out
+    assert not info["travel_limited"]
+    assert info["shaft_set_mm"] == pytest.approx((0.15, -0.15))
+    _, _, _, _, info = env.step(np.array([-1.0, -1.0], np.float32))  # to (-0.45, -0.75)
+    assert info["travel_limited"]
+    scale = 0.5 / math.hypot(0.45, 0.75)  # scaled back radially onto the circle
+    assert info["shaft_set_mm"] == pytest.approx((-0.45 * scale, -0.75 * scale))
+    assert info["move_mm"] == pytest.approx((-0.45 * scale - 0.15, -0.75 * scale + 0.15))
+    _, _, _, _, info = env.step(np.array([0.5, 0.0], np.float32))  # back inside
+    assert not info["travel_limited"]
+    env.reset(seed=0)
+    assert not env._info(env._last)["travel_limited"]  # a reset clears it
+    env.close()
+
+
 def test_reward_mechanism_by_name_and_the_move_cost() -> None:
     env = BoltPostureEnv(with_episode(SCENARIO, reward="sparse"), action_type="shaft",
                          plant="inprocess")

@@ -1,0 +1,190 @@
+"""What the station's hardware is worth: policies on one scenario with one station field set
+to several values (the stage's travel, the vision frames averaged per measurement, any
+scenario field), the same episodes for every value.
+
+    .venv/bin/python bench/station.py --field episode.shaft_travel_max_mm --values 3 3.5 4 6
+        [--scenario scenarios/heldout/m24_coarse_normal.yaml] [--episodes 200]
+        [--policy rule geometric [RUN_DIR ...]] [--acceptance scenario|true_state|measured|both]
+        [--out bench/results/station_shaft_travel_max_mm.json]
+
+Each value is a copy of the scenario with ``--field`` set (written to ``build/station/``,
+renamed ``NAME-FIELD-VALUE``, a pose table named by its absolute path) played by ``bolttwin
+evaluate`` (seeds 0..N-1, resumable in ``runs/bench-station/``).
+
+Why the travel: the stage moves the shaft within a circle of ``shaft_travel_max_mm`` round
+the engagement position, and a setpoint outside it is scaled back onto it
+(``info["travel_limited"]``). A rotation pivots the bolt about the hole edge on the side it
+turns towards, so the shaft first brings the shank to that wall: from a head near one wall,
+a tilt that needs the far one costs up to twice the radial clearance of travel before the
+pivot starts. Why the frames: averaging k frames of the bolt at rest cuts the vision noise
+by sqrt(k) (``sensing.frames_averaged``), at k times the camera time per move.
+
+Writes ``--out``::
+
+    {"scenario", "file", "field", "episodes", "policies", "acceptances",
+     "values": {VALUE: {POLICY[@ACCEPTANCE]: {"success_rate", "mean_moves", "mean_frames",
+                        "jam_rate", "false_accept_rate", "limited_episode_rate",
+                        "failures_limited", "episodes"}}}, "command"}
+
+``limited_episode_rate``: share of the episodes with at least one setpoint scaled back onto
+the travel circle; ``failures_limited``: share of the failed episodes with one (NaN: none
+failed).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import sys
+from pathlib import Path
+from typing import Any
+
+import pandas as pd
+import yaml
+
+ROOT = Path(__file__).resolve().parents[1]
+DEFAULT_SCENARIO = ROOT / "scenarios" / "heldout" / "m24_coarse_normal.yaml"
+RESULTS = ROOT / "bench" / "results"
+BUILD = ROOT / "build" / "station"
+RUNS = ROOT / "runs" / "bench-station"
+
+
+def station_copy(source: Path, field: str, value: Any, folder: Path) -> Path:
+    """The scenario ``source`` with ``field`` (``section.name``) set to ``value``, as a
+    file in ``folder``."""
+    data = yaml.safe_load(source.read_text(encoding="utf-8")) or {}
+    section, name = field.split(".")
+    data.setdefault(section, {})[name] = value
+    tag = f"{name}-{value}"
+    data["name"] = f"{data.get('name', source.stem)}-{tag}"
+    table = (data.get("initial_pose") or {}).get("table")
+    if table is not None and not Path(table).is_absolute():  # the copy lives elsewhere
+        data["initial_pose"]["table"] = str((source.parent / table).resolve())
+    folder.mkdir(parents=True, exist_ok=True)
+    path = folder / f"{source.stem}-{tag}.yaml"
+    path.write_text(yaml.safe_dump(data, sort_keys=False), encoding="utf-8")
+    return path
+
+
+def summarise(results: pd.DataFrame, frames: int) -> dict[str, dict[str, float]]:
+    """Per policy (and acceptance rule): success, moves, vision frames taken (``frames``
+    per measurement, one measurement at the start and one per move), jams, false accepts
+    and how often the stage reached its travel limit."""
+    out: dict[str, dict[str, float]] = {}
+    for (policy, acceptance), g in results.groupby(["policy", "acceptance"], sort=False):
+        limited = g["travel_limited_moves"] > 0
+        failed = ~g["success"].astype(bool)
+        key = str(policy) if results["acceptance"].nunique() == 1 else f"{policy}@{acceptance}"
+        out[key] = {
+            "success_rate": float(g["success"].mean()), "mean_moves": float(g["steps"].mean()),
+            "mean_frames": frames * float(g["steps"].mean() + 1.0),
+            "jam_rate": float(g["jam"].mean()),
+            "false_accept_rate": float(g["false_accept"].mean()),
+            "limited_episode_rate": float(limited.mean()),
+            "failures_limited": float(limited[failed].mean()) if failed.any() else math.nan,
+            "episodes": len(g)}
+    return out
+
+
+def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--field", required=True,
+                        help="the scenario field to vary, SECTION.NAME (e.g. "
+                             "episode.shaft_travel_max_mm, sensing.frames_averaged)")
+    parser.add_argument("--values", nargs="+", required=True,
+                        help="its values, as they would be written in the scenario file")
+    parser.add_argument("--scenario", type=Path, default=DEFAULT_SCENARIO)
+    parser.add_argument("--episodes", type=int, default=200)
+    parser.add_argument("--policy", nargs="+", default=["rule", "geometric"],
+                        help="as bolttwin evaluate --policy: rule, geometric, a run folder")
+    parser.add_argument("--acceptance", choices=["scenario", "true_state", "measured", "both"],
+                        default="scenario")
+    parser.add_argument("--plant", choices=["fmu", "inprocess"], default="fmu")
+    parser.add_argument("--out", type=Path, default=None,
+                        help="default: bench/results/station_NAME.json")
+    parser.add_argument("--no-progress", action="store_true")
+    args = parser.parse_args(argv)
+    if args.field.count(".") != 1 or not all(args.field.split(".")):
+        parser.error(f"--field {args.field}: expected SECTION.NAME, e.g. "
+                     "episode.shaft_travel_max_mm")
+    if not args.scenario.is_file():
+        parser.error(f"--scenario {args.scenario}: no such file; expected a scenario .yaml")
+    if args.episodes < 1:
+        parser.error(f"--episodes {args.episodes}: expected at least 1")
+    args.out = args.out or RESULTS / f"station_{args.field.split('.')[1]}.json"
+    if args.out.is_dir():
+        parser.error(f"--out {args.out}: is a folder; expected a .json file to write")
+    return args
+
+
+def copies(args: argparse.Namespace) -> dict[str, tuple[Path, int]]:
+    """One checked scenario copy per value, with its frames per measurement
+    (``ScenarioError`` names file, field, value)."""
+    from twin.scenario import load_scenario
+
+    out = {}
+    for text in args.values:
+        path = station_copy(args.scenario, args.field, yaml.safe_load(text), BUILD)
+        scenario = load_scenario(str(path))  # an unknown field or a bad value: raises
+        out[text] = path, scenario.sensing.frames_averaged
+    return out
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = parse_args(argv)
+    from agent.evaluate import EvalConfig, EvaluateError, evaluate, make_backend
+    from agent.policies import PolicyError
+    from twin.scenario import ALLOW_OUTSIDE_TABLES_ENV, ScenarioError, load_scenario
+
+    os.environ[ALLOW_OUTSIDE_TABLES_ENV] = "1"  # the copies name the original's table
+    acceptances = ["true_state", "measured"] if args.acceptance == "both" else [args.acceptance]
+    by_value: dict[str, Any] = {}
+    try:
+        name = load_scenario(str(args.scenario)).name
+        files = copies(args)
+        backend = make_backend(None, None)
+        try:
+            for text, (path, frames) in files.items():
+                cfg = EvalConfig(list(args.policy), [str(path)], args.episodes,
+                                 RUNS / f"{path.stem}-{args.episodes}ep", seed=0,
+                                 plant=args.plant, acceptances=acceptances)
+                run = evaluate(cfg, backend, progress=not args.no_progress)
+                by_value[text] = summarise(run.results, frames)
+        finally:
+            backend.close()
+    except (EvaluateError, PolicyError, ScenarioError) as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 2
+    argv_used = sys.argv[1:] if argv is None else argv
+    result = {"scenario": name, "file": os.path.relpath(args.scenario, ROOT),
+              "field": args.field, "episodes": args.episodes, "policies": list(args.policy),
+              "acceptances": acceptances, "values": by_value,
+              "command": "python bench/station.py " + " ".join(
+                  a for a in argv_used if a != "--no-progress")}
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = args.out.with_suffix(".tmp")
+    tmp.write_text(json.dumps(result, indent=2) + "\n")
+    tmp.replace(args.out)
+    print_table(result)
+    print(f"wrote {args.out}")
+    return 0
+
+
+def print_table(result: dict[str, Any]) -> None:
+    """Success, mean moves, mean frames, episodes at the travel limit (share of the
+    failures that were), false accepts; one column per policy."""
+    print(f"\n{result['scenario']}, {result['field']}: success, mean moves, mean frames, "
+          "episodes at the travel limit (of the failures), false accepts")
+    policies = list(next(iter(result["values"].values())))
+    print(f"{'value':>8} " + " ".join(f"{p[-40:]:>50}" for p in policies))
+    for value, rows in result["values"].items():
+        cells = [f"{r['success_rate']:6.1%} {r['mean_moves']:5.2f} mv {r['mean_frames']:5.1f} fr "
+                 f"{r['limited_episode_rate']:6.1%} ({r['failures_limited']:4.0%}) "
+                 f"{r['false_accept_rate']:5.1%} fa" for r in rows.values()]
+        print(f"{value:>8} " + " ".join(f"{c:>50}" for c in cells))
+
+
+if __name__ == "__main__":
+    sys.exit(main())
