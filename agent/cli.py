@@ -140,6 +140,12 @@ def summary_lines(result: TrainResult) -> list[str]:
     lines.append(f"  training loop {result.wall_s:.0f} s ({sps:.0f} env steps/s), agent (PPO "
                  f"forward + update) {result.agent_share:.1%} of it, evaluation "
                  f"{result.eval_s:.0f} s")
+    best = result.best_eval
+    if best is not None:
+        lines.append(f"  best evaluation: step {int(best['global_step'])}, "
+                     f"{best['eval/success_rate']:.0%} in {best['eval/mean_steps']:.1f} moves "
+                     f"(kept as best.pt; its evaluation episodes chose it, so judge it on "
+                     f"others: bolttwin evaluate --policy {result.run_dir / 'best.pt'})")
     lines.append(f"  run folder: {result.run_dir}")
     return lines
 
@@ -149,7 +155,8 @@ def add_export_parser(subparsers: Any) -> argparse.ArgumentParser:
     p = subparsers.add_parser(
         "export", help="export a trained run: ONNX actor, policy FMU or closed loop as SSP",
         description="Export the deterministic policy of a training run folder.")
-    p.add_argument("run_dir", type=Path, metavar="RUN_DIR", help="training run folder")
+    p.add_argument("run_dir", type=Path, metavar="RUN_DIR",
+                   help="training run folder (its model.pt), or RUN_DIR/best.pt")
     what = p.add_mutually_exclusive_group(required=True)
     what.add_argument("--onnx", type=Path, metavar="OUT.onnx", help="the actor as ONNX")
     what.add_argument("--fmu", type=Path, metavar="OUT.fmu",

@@ -64,6 +64,8 @@ from agent.policies import (
     PolicyError,
     load_policy,
     policy_fingerprint,
+    run_spec,
+    trained_name,
 )
 from agent.runfiles import atomic_write
 from twin.geometry import POSE_FIELDS
@@ -403,12 +405,24 @@ def _unique(key: str, taken: set[str]) -> str:
     return new
 
 
+def _spec_name(spec: str) -> str:
+    """A policy file's or run's name: a run's (``RUN-best`` for its best.pt), a file's."""
+    path = Path(spec).resolve()
+    if path.suffix != ".pt":
+        return path.name
+    try:
+        return trained_name(*run_spec(str(path)))
+    except PolicyError:  # not a run's model file: load_policy says why
+        return path.name
+
+
 def policy_keys(specs: Sequence[str]) -> dict[str, str]:
-    """Spec -> short unique name (``rule``, ``random``, a run folder's name)."""
+    """Spec -> short unique name (``rule``, ``random``, a run folder's name, ``RUN-best``
+    for its ``best.pt``)."""
     keys: dict[str, str] = {}
     taken: set[str] = set()
     for spec in dict.fromkeys(specs):
-        name = spec if spec in BUILTIN_POLICIES else Path(spec).resolve().name
+        name = spec if spec in BUILTIN_POLICIES else _spec_name(spec)
         keys[spec] = _unique(re.sub(r"[^A-Za-z0-9_.-]+", "_", name) or "run", taken)
     return keys
 
@@ -643,8 +657,9 @@ def add_evaluate_parser(subparsers: Any) -> argparse.ArgumentParser:
                               description=__doc__.split("\n")[0])
     p.add_argument("--policy", nargs="+", required=True, metavar="POLICY",
                    help="random, rule, geometric, a training run folder (model.pt, "
-                        "config.json), a controller .fmu or a controller mapping .yaml; "
-                        "several: each plays the same episodes")
+                        "config.json) or its best.pt (the policy of its best evaluation), "
+                        "a controller .fmu or a controller mapping .yaml; several: each "
+                        "plays the same episodes")
     p.add_argument("--scenarios", nargs="+", default=["scenarios/*.yaml"],
                    help="scenario files or globs (quote globs)")
     p.add_argument("--episodes", type=int, required=True, help="episodes per scenario")

@@ -40,7 +40,7 @@ from torch import Tensor, nn
 
 from agent.mappo import AlgoConfig
 from agent.networks import TreeAction
-from agent.policies import PolicyError, check_run_folder
+from agent.policies import PolicyError, check_run_folder, run_spec
 from agent.ppo import PPO, Advice
 from agent.runfiles import atomic_path
 from twin.observation import CONTEXT_FIELDS, OBS_BOUND, ObservationLayout
@@ -71,21 +71,26 @@ class ExportError(ValueError):
 
 
 # --------------------------------------------------------------------------- the run
-def load_run(run_dir: Path) -> tuple[PPO, AlgoConfig]:
-    """The trained agent of a run folder; ``ExportError`` naming the folder or file."""
+def load_run(spec: Path) -> tuple[PPO, AlgoConfig]:
+    """The trained agent of a run folder (its ``model.pt``) or of ``RUN_DIR/best.pt``;
+    ``ExportError`` naming the folder or file."""
+    try:
+        run_dir, model = run_spec(str(spec))
+    except PolicyError as err:
+        raise ExportError(str(err)) from None
     if not run_dir.is_dir():
         raise ExportError(f"{run_dir}: no such run folder; expected a training run folder "
                           "holding model.pt and config.json (bolttwin train --run-dir)")
     try:
-        check_run_folder(run_dir, str(run_dir))
+        check_run_folder(run_dir, str(spec), model)
     except PolicyError as err:
         raise ExportError(str(err)) from None
     from agent.trained import load_trained  # lazy: torch
 
     try:
-        return load_trained(run_dir)
+        return load_trained(run_dir, model)
     except ValueError as err:
-        raise ExportError(f"{run_dir}: {err}") from None
+        raise ExportError(f"{spec}: {err}") from None
 
 
 def fmu_blockers(algo: AlgoConfig) -> list[str]:

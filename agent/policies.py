@@ -12,7 +12,9 @@
   co-simulation (``ControllerFmuPolicy``): the env passes it each vision frame and it sets
   the shaft setpoint itself;
 * anything else: a training run folder (``model.pt`` + ``config.json``), the
-  deterministic agent of ``agent.trained.load_trained`` (torch is imported only then).
+  deterministic agent of ``agent.trained.load_trained`` (torch is imported only then); a
+  model file in a run folder, ``RUN_DIR/best.pt`` (the policy of the run's best
+  evaluation) or ``RUN_DIR/model.pt``, names that file of the run.
 
 The evaluator builds each policy's environment with its ``action_type`` and observation
 ``layout``, calls ``reset(seed=..., scenario=...)`` before every episode, then ``act(obs)``
@@ -36,6 +38,8 @@ from twin.scenario import Scenario
 
 #: Files a training run folder holds (written by ``agent.train``).
 RUN_FILES = ("model.pt", "config.json")
+#: Model files of a run folder a ``--policy`` may name (``agent.trained``).
+MODEL_FILES = ("model.pt", "best.pt")
 #: Mixed into the random policy's seed so its stream differs from the env's own.
 RANDOM_POLICY_SALT = 0x5EED
 BUILTIN_POLICIES = ("random", *CONTROLLERS)
@@ -105,8 +109,9 @@ class TrainedPolicy:
     episode, so a sampling prior stays reproducible."""
 
     def __init__(self, run_dir: Path, ppo: Any, action_type: str,
-                 layout: ObservationLayout) -> None:
-        self.run_dir, self.name = run_dir, run_dir.name
+                 layout: ObservationLayout, model: str = "model.pt") -> None:
+        self.run_dir, self.model = run_dir, model
+        self.name = trained_name(run_dir, model)
         self.ppo, self.action_type, self.layout = ppo, action_type, layout
 
     def reset(self, *, seed: int, scenario: Scenario) -> None:
@@ -144,14 +149,39 @@ def is_controller_spec(spec: str) -> bool:
     return Path(spec).suffix in {".fmu", ".yaml", ".yml"}
 
 
-def check_run_folder(run_dir: Path, spec: str) -> None:
-    """``PolicyError`` unless ``run_dir`` holds a training run's files (also for export)."""
+def run_spec(spec: str) -> tuple[Path, str]:
+    """A trained policy's ``--policy`` value -> (run folder, model file): ``RUN_DIR`` is its
+    ``model.pt``; ``RUN_DIR/best.pt`` or ``RUN_DIR/model.pt`` that file."""
+    path = Path(spec)
+    if path.suffix == ".pt":
+        if path.name not in MODEL_FILES:
+            raise PolicyError(f"--policy = {spec!r}: {path.name} is not a model file of a "
+                              f"run; expected a run folder or one of its "
+                              f"{' or '.join(MODEL_FILES)}")
+        return path.parent, path.name
+    return path, "model.pt"
+
+
+def trained_name(run_dir: Path, model: str = "model.pt") -> str:
+    """A trained policy's short name: the run folder's, ``RUN-best`` for its ``best.pt``."""
+    return run_dir.name if model == "model.pt" else f"{run_dir.name}-{Path(model).stem}"
+
+
+def check_run_folder(run_dir: Path, spec: str, model: str = "model.pt") -> None:
+    """``PolicyError`` unless ``run_dir`` holds a training run's files, ``model`` among
+    them (also for export)."""
     if not run_dir.is_dir():
         raise PolicyError(f"--policy = {spec!r}: no such run folder; expected "
                           f"{' or '.join(BUILTIN_POLICIES)}, a training run folder holding "
                           f"{' and '.join(RUN_FILES)}, a controller .fmu or a controller "
                           "mapping .yaml")
-    missing = [name for name in RUN_FILES if not (run_dir / name).is_file()]
+    missing = [name for name in (model, "config.json") if not (run_dir / name).is_file()]
+    if model == "best.pt" and missing == ["best.pt"]:
+        raise PolicyError(f"{run_dir}: no best.pt (bolttwin train writes it at each "
+                          "evaluation that beats the run's earlier ones: a run trained "
+                          "without evaluations, or before best.pt existed, has none); "
+                          "expected a run trained with --eval-episodes > 0, or the folder "
+                          "itself for model.pt")
     if missing:
         raise PolicyError(f"{run_dir}: not a training run folder ({', '.join(missing)} "
                           f"missing); expected {' and '.join(RUN_FILES)} written by agent.train")
@@ -163,21 +193,21 @@ def check_run_folder(run_dir: Path, spec: str) -> None:
                           "written by agent.train") from None
 
 
-def load_trained_policy(run_dir: Path) -> TrainedPolicy:
+def load_trained_policy(run_dir: Path, model: str = "model.pt") -> TrainedPolicy:
     """The trained policy of a run folder (``agent.trained.load_trained``); ``PolicyError``
     naming the folder for a file that does not load."""
     from agent.trained import load_trained  # lazy: torch
 
     try:
-        ppo, algo = load_trained(run_dir)
+        ppo, algo = load_trained(run_dir, model)
     except Exception as err:  # torch/pickle/our own loader raise many kinds for a bad file
         raise PolicyError(f"{run_dir}: cannot load the trained policy "
-                          f"({type(err).__name__}: {err}); expected model.pt and config.json "
+                          f"({type(err).__name__}: {err}); expected {model} and config.json "
                           "as written by agent.train") from None
     if algo.action_type not in ACTION_TYPES:
         raise PolicyError(f"{run_dir}: the trained policy has action_type = "
                           f"{algo.action_type!r}; expected one of {ACTION_TYPES}")
-    return TrainedPolicy(run_dir, ppo, algo.action_type, algo.layout)
+    return TrainedPolicy(run_dir, ppo, algo.action_type, algo.layout, model)
 
 
 def load_policy(spec: str) -> Policy:
@@ -188,22 +218,25 @@ def load_policy(spec: str) -> Policy:
         return ControllerPolicy(spec)
     if is_controller_spec(spec):
         return ControllerFmuPolicy(Path(spec))
-    run_dir = Path(spec)
-    check_run_folder(run_dir, spec)
-    return load_trained_policy(run_dir)
+    run_dir, model = run_spec(spec)
+    check_run_folder(run_dir, spec, model)
+    return load_trained_policy(run_dir, model)
 
 
 def policy_fingerprint(spec: str) -> str:
-    """What identifies a policy's behaviour: the name, or a run's ``model.pt`` digest."""
+    """What identifies a policy's behaviour: the name, or the digest of a run's model
+    file."""
     if spec in BUILTIN_POLICIES:
         return spec
     if is_controller_spec(spec):  # the artefact itself identifies it
         path = Path(spec)
         digest = hashlib.sha256(path.read_bytes()).hexdigest()[:16] if path.is_file() else "?"
         return f"controller:{path.resolve()}:{digest}"
-    model = Path(spec) / "model.pt"
+    run_dir, name = run_spec(spec)
+    model = run_dir / name
     digest = hashlib.sha256(model.read_bytes()).hexdigest()[:16] if model.is_file() else "?"
-    return f"run:{Path(spec).resolve()}:{digest}"
+    where = run_dir if name == "model.pt" else model  # a run folder: as before best.pt
+    return f"run:{where.resolve()}:{digest}"
 
 
 __all__ = [
@@ -218,4 +251,6 @@ __all__ = [
     "load_policy",
     "load_trained_policy",
     "policy_fingerprint",
+    "run_spec",
+    "trained_name",
 ]

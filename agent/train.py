@@ -7,8 +7,10 @@ most one per CPU, several envs each) or Ray actors (``twin.ray_vector.RayVectorE
 alternates ``PPO.collect`` and ``PPO.update``, evaluates the deterministic policy on
 held-out seeds every ``eval_every`` steps, and after every update writes
 ``run_dir/metrics.csv`` (one row per update), TensorBoard events (if ``tensorboard`` is
-installed) and ``run_dir/checkpoint.pt``. ``run_dir/config.json`` records the run and
-``run_dir/model.pt`` (+ ``prior.pt``) the trained agent.
+installed) and ``run_dir/checkpoint.pt``. ``run_dir/config.json`` records the run,
+``run_dir/model.pt`` (+ ``prior.pt``) the trained agent and ``run_dir/best.pt`` the policy of
+its best evaluation (``is_best``; the warm start's included), so a run that drifts late
+still leaves the policy it had at its best.
 
 Seeds. Episode ``k`` of env ``i`` resets with ``episode_seed(seed, i, k)``, a hash in
 ``[2**62, 2**63)``; evaluation episode ``j`` uses seed ``EVAL_SEED_BASE + j`` (10 000 + j),
@@ -54,7 +56,7 @@ from agent.ppo import PPO
 from agent.prior import PriorReport, load_prior, save_prior
 from agent.replay import ReplayRecorder, SeededEpisodes, episode_seed
 from agent.runfiles import git_revision, save_torch, write_metrics_csv, write_text
-from agent.trained import save_model
+from agent.trained import BEST_MODEL, save_model
 from twin.env import BoltPostureEnv, PlantKind
 from twin.ray_vector import RayVectorEnv, check_ray_address, connect_ray, disconnect_ray
 from twin.scenario import Scenario, load_scenario
@@ -178,6 +180,11 @@ class TrainResult:
         """``(global_step, held-out success rate)`` of every evaluation."""
         return [(int(e["global_step"]), float(e["eval/success_rate"])) for e in self.evals]
 
+    @property
+    def best_eval(self) -> dict[str, float] | None:
+        """The evaluation whose policy is ``best.pt`` (None without evaluations)."""
+        return max(self.evals, key=eval_merit) if self.evals else None
+
     def steps_to_success(self, threshold: float) -> int | None:
         """First evaluated step whose held-out success rate is ``>= threshold``, or None."""
         return next((s for s, rate in self.eval_curve if rate >= threshold), None)
@@ -282,6 +289,27 @@ class _Run:
 
     def save_model(self, ppo: PPO) -> None:
         save_model(self.run_dir, ppo, self.algo)
+
+    def add_eval(self, ppo: PPO, ev: dict[str, float]) -> None:
+        """Record an evaluation of the current policy; keep it as ``best.pt`` if it is the
+        run's best so far."""
+        self.evals.append({"global_step": float(ppo.global_step), **ev})
+        if is_best(self.evals):
+            save_model(self.run_dir, ppo, self.algo, BEST_MODEL)
+
+
+def eval_merit(ev: dict[str, float]) -> tuple[float, float]:
+    """What makes an evaluation better: held-out success first, then fewer moves."""
+    return ev["eval/success_rate"], -ev["eval/mean_steps"]
+
+
+def is_best(evals: Sequence[dict[str, float]]) -> bool:
+    """Whether the newest evaluation beats every earlier one of the run (a tie keeps the
+    earlier). The evaluation episodes pick it, so its score on them is optimistic: judge
+    ``best.pt`` on other episodes (``bolttwin evaluate`` plays seeds 0.., training
+    evaluations ``EVAL_SEED_BASE`` + j)."""
+    *earlier, newest = evals
+    return all(eval_merit(newest) > eval_merit(e) for e in earlier)
 
 
 def _eval_due(step: int, prev: int, every: int, total: int) -> bool:
@@ -551,7 +579,7 @@ def _loop(run: _Run, ppo: PPO, envs: ReplayRecorder, eval_env: gym.Env[Any, Any]
     if eval_env is not None and ppo.global_step == 0 and not run.evals:
         ev = evaluate(ppo, eval_env, episodes)
         run.timing["eval_s"] += ev["eval/wall_s"]
-        run.evals.append({"global_step": 0.0, **ev})
+        run.add_eval(ppo, ev)
         run.log(ev, 0)
     with bar:
         while ppo.global_step < total and (stop_after is None or ppo.global_step < stop_after):
@@ -563,7 +591,7 @@ def _loop(run: _Run, ppo: PPO, envs: ReplayRecorder, eval_env: gym.Env[Any, Any]
                 run.timing["eval_s"] += ev["eval/wall_s"]
                 run.timing["agent_s"] += ev["eval/agent_s"]
                 row.update(ev)
-                run.evals.append({"global_step": float(step), **ev})
+                run.add_eval(ppo, ev)
             run.timing["wall_s"] = time.perf_counter() - wall0
             row = {"global_step": float(step), "wall_s": run.timing["wall_s"], **row}
             run.metrics.append(row)
@@ -604,4 +632,4 @@ def _postfix(row: dict[str, float], evals: list[dict[str, float]]) -> dict[str, 
 
 
 __all__ = ["EVAL_SEED_BASE", "WALL_CLOCK_COLUMNS", "TrainResult", "default_envs_per_worker",
-           "evaluate", "load_checkpoint", "make_twin_env", "train"]
+           "eval_merit", "evaluate", "is_best", "load_checkpoint", "make_twin_env", "train"]

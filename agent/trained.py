@@ -1,6 +1,6 @@
-"""The trained agent's file, ``run_dir/model.pt``: written at the end of ``bolttwin train``,
-read by every user of a trained policy (evaluation, export). One format, one writer, one
-reader.
+"""The trained agent's files: ``run_dir/model.pt``, written at the end of ``bolttwin train``,
+and ``run_dir/best.pt``, the policy of its best periodic evaluation (``agent.train``); read
+by every user of a trained policy (evaluation, export). One format, one writer, one reader.
 
 The file is a plain dict (``torch.load(weights_only=True)`` safe): the algorithm config,
 the observation and action spaces it was trained with, the PPO config and weights, and
@@ -26,10 +26,12 @@ from agent.runfiles import save_torch
 
 MODEL_FORMAT = "bolttwin.model"
 MODEL_VERSION = 2
+#: The policy at the end of training, and the one of the best periodic evaluation.
+FINAL_MODEL, BEST_MODEL = "model.pt", "best.pt"
 
 
-def save_model(run_dir: Path, ppo: PPO, algo: AlgoConfig) -> None:
-    """Write ``run_dir/model.pt`` for ``load_trained``."""
+def save_model(run_dir: Path, ppo: PPO, algo: AlgoConfig, name: str = FINAL_MODEL) -> None:
+    """Write ``run_dir/name`` for ``load_trained``."""
     spec = ppo.spec
     spaces_ = {"obs_dim": ppo.obs_dim, "action": {"kind": spec.kind, "dim": spec.dim,
                                                   "low": list(spec.low),
@@ -38,13 +40,14 @@ def save_model(run_dir: Path, ppo: PPO, algo: AlgoConfig) -> None:
             "spaces": spaces_, "ppo_config": dataclasses.asdict(ppo.config),
             "model": ppo.model.state_dict(), "prior_alpha": ppo.prior_alpha,
             "global_step": ppo.global_step}
-    save_torch(Path(run_dir) / "model.pt", data)
+    save_torch(Path(run_dir) / name, data)
 
 
-def load_trained(run_dir: str | os.PathLike[str]) -> tuple[PPO, AlgoConfig]:
-    """The agent of ``run_dir/model.pt`` (+ ``prior.pt``), ready for ``PPO.act``, and its
+def load_trained(run_dir: str | os.PathLike[str], name: str = FINAL_MODEL
+                 ) -> tuple[PPO, AlgoConfig]:
+    """The agent of ``run_dir/name`` (+ ``prior.pt``), ready for ``PPO.act``, and its
     algorithm."""
-    path = Path(run_dir) / "model.pt"
+    path = Path(run_dir) / name
     data = read_checkpoint(path, "trained model", MODEL_FORMAT,
                            ("algo", "spaces", "ppo_config", "model", "prior_alpha",
                             "global_step"), MODEL_VERSION)
@@ -80,4 +83,5 @@ def _spaces(stored: Any, path: Path) -> tuple[spaces.Box, spaces.Space[Any]]:
     return obs, act
 
 
-__all__ = ["MODEL_FORMAT", "MODEL_VERSION", "load_trained", "save_model"]
+__all__ = ["BEST_MODEL", "FINAL_MODEL", "MODEL_FORMAT", "MODEL_VERSION", "load_trained",
+           "save_model"]

@@ -4,6 +4,7 @@ co-simulation loop against the torch policy, reproducible exports and clear erro
 from __future__ import annotations
 
 import dataclasses
+import shutil
 import zipfile
 from collections.abc import Callable
 from pathlib import Path
@@ -25,6 +26,7 @@ from agent.export import (
 from agent.mappo import ALGORITHMS, make_agent
 from agent.policies import load_policy
 from agent.ppo import PPO
+from agent.trained import save_model
 from twin.env import BoltPostureEnv, joint_context
 from twin.kinematics import Pose
 from twin.observation import ObservationLayout
@@ -99,6 +101,29 @@ def test_the_exported_onnx_file_is_the_run_and_reproducible(shaft_run: Path,
     got = _onnx_outputs(ppo, a.read_bytes(), obs)[0]
     np.testing.assert_allclose(got, ppo.act(obs), rtol=0, atol=1e-6)
     assert sorted(p.name for p in tmp_path.iterdir()) == ["a.onnx", "b.onnx"]  # no temp files
+
+
+def test_a_runs_best_pt_exports_as_its_own_policy(shaft_run: Path, tmp_path: Path,
+                                                  capsys: pytest.CaptureFixture[str]) -> None:
+    err = _error(["export", str(shaft_run / "best.pt"), "--onnx", str(tmp_path / "x.onnx")],
+                 capsys)  # trained without evaluations: no best.pt
+    assert str(shaft_run) in err and "no best.pt" in err
+    run = tmp_path / "run"
+    shutil.copytree(shaft_run, run)
+    (run / "best.pt").write_bytes((run / "model.pt").read_bytes())
+    with torch.no_grad():  # another policy than model.pt's, under the name best.pt
+        ppo, algo = load_run(run)
+        for param in ppo.model.parameters():
+            param.add_(0.01)
+    save_model(run, ppo, algo, "best.pt")
+    final, best = tmp_path / "final.onnx", tmp_path / "best.onnx"
+    assert cli.main(["export", str(run), "--onnx", str(final)]) == 0
+    assert cli.main(["export", str(run / "best.pt"), "--onnx", str(best)]) == 0
+    obs = _observations(algo.layout, N_OBS, seed=2)
+    best_ppo, _ = load_run(run / "best.pt")
+    np.testing.assert_allclose(_onnx_outputs(best_ppo, best.read_bytes(), obs)[0],
+                               ppo.act(obs), rtol=0, atol=1e-6)
+    assert final.read_bytes() != best.read_bytes()
 
 
 def test_policy_fmu_is_valid_and_carries_its_generated_sources(shaft_run: Path,

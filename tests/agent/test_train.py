@@ -21,6 +21,7 @@ from tiny_env import KillOnce, TinyPostureEnv
 
 from agent import cli
 from agent.mappo import ALGORITHMS
+from agent.policies import PolicyError, load_policy
 from agent.replay import TRAIN_SEED_FLOOR, SeededEpisodes, encode_action, episode_seed
 from agent.runfiles import read_metrics_csv
 from agent.train import (
@@ -28,6 +29,7 @@ from agent.train import (
     WALL_CLOCK_COLUMNS,
     TrainResult,
     default_envs_per_worker,
+    is_best,
     load_checkpoint,
     make_twin_env,
     train,
@@ -254,6 +256,89 @@ def test_resume_gives_the_uninterrupted_result_on_the_twin(tmp_path: Path) -> No
     assert _strip(resumed.evals) == _strip(whole.evals)
 
 
+# --------------------------------------------------------------------------- best.pt
+def _ev(success: float, moves: float) -> dict[str, float]:
+    return {"eval/success_rate": success, "eval/mean_steps": moves}
+
+
+def test_the_best_evaluation_is_success_first_then_fewer_moves_and_ties_keep_the_first() -> None:
+    assert is_best([_ev(0.5, 9.0)])  # the first evaluation (the warm start) is the best so far
+    assert is_best([_ev(0.5, 9.0), _ev(0.75, 12.0)])  # more success beats fewer moves
+    assert is_best([_ev(1.0, 6.0), _ev(1.0, 5.0)])
+    assert not is_best([_ev(1.0, 5.0), _ev(1.0, 5.0)])  # a tie keeps the earlier one
+    assert not is_best([_ev(1.0, 5.0), _ev(1.0, 4.0), _ev(0.95, 3.0)])
+    assert not is_best([_ev(1.0, 4.0), _ev(1.0, 6.0), _ev(1.0, 5.0)])  # not the newest's best
+
+
+#: Scripted evaluations at steps 0, 256, 512 and 640: the best is at 512 (as successful as
+#: 256, fewer moves), the last one drifted.
+SCRIPTED_EVALS = [(0.5, 9.0), (1.0, 6.0), (1.0, 5.0), (0.75, 4.0)]
+
+
+def _scripted_evaluate(monkeypatch: pytest.MonkeyPatch, rows: list[tuple[float, float]]
+                       ) -> None:
+    """``agent.train.evaluate`` answers ``rows`` (success, moves) in turn."""
+    calls = iter(rows)
+
+    def scripted(ppo: Any, env: Any, episodes: int, seed_base: int = 0) -> dict[str, float]:
+        success, moves = next(calls)
+        return {"eval/success_rate": success, "eval/mean_return": -moves,
+                "eval/mean_steps": moves, "eval/final_tilt_deg": 0.0,
+                "eval/final_offset_mm": 0.0, "eval/false_accept_rate": 0.0,
+                "eval/wall_s": 0.0, "eval/agent_s": 0.0}
+
+    monkeypatch.setattr("agent.train.evaluate", scripted)
+
+
+def _weights(path: Path) -> dict[str, torch.Tensor]:
+    data = torch.load(path, weights_only=True)
+    return data["ppo"]["model"] if "ppo" in data else data["model"]
+
+
+def _same(a: dict[str, torch.Tensor], b: dict[str, torch.Tensor]) -> bool:
+    return a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)
+
+
+def test_best_pt_is_the_policy_at_the_best_evaluation_and_survives_a_resume(
+        monkeypatch: pytest.MonkeyPatch, tmp_path: Path) -> None:
+    _scripted_evaluate(monkeypatch, SCRIPTED_EVALS)
+    result = train(SCENARIO, "mappo_paper", TINY_STEPS, run_dir=tmp_path / "run", **TINY_RUN)
+    assert result.best_eval is not None and result.best_eval["global_step"] == 512
+    best = torch.load(tmp_path / "run" / "best.pt", weights_only=True)
+    assert best["global_step"] == 512
+    # the weights are those the run had at step 512 (a run stopped there), not the final ones
+    _scripted_evaluate(monkeypatch, SCRIPTED_EVALS)
+    train(SCENARIO, "mappo_paper", TINY_STEPS, run_dir=tmp_path / "at512", stop_after=512,
+          **TINY_RUN)
+    assert _same(_weights(tmp_path / "at512" / "checkpoint.pt"), best["model"])
+    assert not _same(_weights(tmp_path / "run" / "model.pt"), best["model"])
+    # stopped at 384 (best so far: 256), resumed: best.pt moves on to 512 as without the stop
+    _scripted_evaluate(monkeypatch, SCRIPTED_EVALS[:2])
+    train(SCENARIO, "mappo_paper", TINY_STEPS, run_dir=tmp_path / "part", stop_after=320,
+          **TINY_RUN)
+    assert torch.load(tmp_path / "part" / "best.pt", weights_only=True)["global_step"] == 256
+    _scripted_evaluate(monkeypatch, SCRIPTED_EVALS[2:])  # no second evaluation at step 0
+    train(SCENARIO, "mappo_paper", TINY_STEPS, run_dir=tmp_path / "part", resume=True,
+          **TINY_RUN)
+    assert _same(_weights(tmp_path / "part" / "best.pt"), best["model"])
+    # bolttwin evaluate --policy RUN/best.pt: that policy, under its own name
+    policy = load_policy(str(tmp_path / "run" / "best.pt"))
+    assert policy.name == "run-best" and policy.ppo.global_step == 512
+    assert load_policy(str(tmp_path / "run")).ppo.global_step == TINY_STEPS
+
+
+def test_best_pt_specs_that_cannot_load_are_one_error(tiny_run: TrainResult,
+                                                      tmp_path: Path) -> None:
+    assert (tiny_run.run_dir / "best.pt").is_file()
+    with pytest.raises(PolicyError, match=r"other\.pt is not a model file of a run"):
+        load_policy(str(tiny_run.run_dir / "other.pt"))
+    run_dir = tmp_path / "noeval"
+    train(SCENARIO, "ppo", 128, run_dir=run_dir, **{**TINY_RUN, "eval_episodes": 0})
+    assert not (run_dir / "best.pt").exists()  # no evaluation, no best
+    with pytest.raises(PolicyError, match=r"no best\.pt .*--eval-episodes > 0"):
+        load_policy(str(run_dir / "best.pt"))
+
+
 # --------------------------------------------------------------------------- bad input
 def test_a_corrupt_checkpoint_is_a_value_error_naming_the_file(
         tiny_run: TrainResult, tmp_path: Path) -> None:
@@ -343,6 +428,8 @@ def test_summary_shows_the_learning_curve() -> None:
     assert "training loop 100 s (200 env steps/s)" in text and "5.0% of it" in text
     assert "runs/x" in text
     assert "92%" in text
+    assert "best evaluation: step 20000, 100% in 10.0 moves (kept as best.pt" in text
+    assert "bolttwin evaluate --policy runs/x/best.pt" in text
 
 
 def test_cli_ray_with_an_unreachable_address_is_one_error_and_leaves_no_folder(
