@@ -7,10 +7,10 @@ import math
 import numpy as np
 import pytest
 
-from twin.env import BEARING_GAP_MM, BoltPostureEnv
 from twin.geometry import JointGeometry
 from twin.kinematics import JointKinematics, Pose
-from twin.scenario import Scenario, load_default_scenario, load_scenario
+from twin.model_check import check_joint
+from twin.scenario import load_default_scenario, load_scenario
 
 KIN = JointKinematics(clearance_mm=0.75, lever_mm=24.0, top_lever_mm=4.0)
 T = KIN.lever_mm - KIN.top_lever_mm  # plate thickness
@@ -126,57 +126,14 @@ def test_bad_models_are_refused() -> None:
 
 
 # --------------------------------------------------------------------------- the twin
-def long_step(scenario: Scenario) -> Scenario:
-    """Noise off, one env step long enough for any single planned move."""
-    return scenario.model_copy(update={
-        "sensing": scenario.sensing.model_copy(update={"vision_noise_mm": 0.0,
-                                                       "vision_noise_deg": 0.0}),
-        "episode": scenario.episode.model_copy(update={"max_shaft_move_mm": 3.0,
-                                                       "step_time_s": 0.25})})
-
-
-def feasible_poses(geo: JointGeometry, rng: np.random.Generator, n: int,
-                   min_tilt: float = 0.4) -> list[Pose]:
-    """Poses across the feasible set: every third one with the bottom crossing at the wall."""
-    kin = JointKinematics.from_geometry(geo, BEARING_GAP_MM)
-    c, t = geo.radial_clearance_mm, geo.max_tilt_deg
-    out: list[Pose] = []
-    while len(out) < n:
-        pose = Pose(*rng.uniform([-t, -t, -c, -c], [t, t, c, c]))
-        if len(out) % 3 == 2:  # slide the head until the bottom crossing touches the wall
-            bottom, _ = kin.crossings(pose)
-            scale = (c - 0.005) / max(math.hypot(*bottom), 1e-9)
-            pose = Pose(pose[0], pose[1], pose[2] + bottom[0] * (scale - 1),
-                        pose[3] + bottom[1] * (scale - 1))
-        if geo.pose_is_feasible(*pose, margin_mm=0.002) and math.hypot(*pose[:2]) > min_tilt:
-            out.append(pose)
-    return out
-
-
 @pytest.mark.slow
 @pytest.mark.parametrize("name", ["default", "m8_fine", "m16_coarse_gasket"])
 def test_against_the_twin_rotation_within_15_percent_translation_below_0_1_deg(
         name: str) -> None:
+    # twin.model_check: 24 poses across the feasible set, noise off, one long step
     path = f"scenarios/{name}.yaml"
-    scenario = long_step(load_default_scenario() if name == "default" else load_scenario(path))
-    env = BoltPostureEnv(scenario, action_type="shaft", plant="inprocess")
-    kin = env.context.kinematics()  # friction and the stage's path from the scenario
-    rng = np.random.default_rng(7)
-    worst_rotation, worst_translation = 0.0, 0.0
-    for pose in feasible_poses(env.geometry, rng, 24):
-        ask = -rng.uniform(0.3, 1.0) * np.array(pose[:2])
-        move = np.array(kin.rotation_move(pose, tuple(ask)))
-        env.reset(options={"pose": pose})
-        _, _, _, _, info = env.step((move / 3.0).astype(np.float32))
-        got = np.array(info["pose"][:2]) - pose[:2]
-        worst_rotation = max(worst_rotation, float(np.linalg.norm(got - ask)
-                                                   / np.linalg.norm(ask)))
-        offset = rng.uniform(-0.8, 0.8, 2) * env.geometry.radial_clearance_mm
-        move = np.array(kin.translation_move(pose, tuple(offset)))
-        env.reset(options={"pose": pose})
-        _, _, _, _, info = env.step((move / 3.0).astype(np.float32))
-        worst_translation = max(worst_translation, float(np.max(np.abs(
-            np.array(info["pose"][:2]) - pose[:2]))))
-    env.close()
-    assert worst_rotation < 0.15
-    assert worst_translation < 0.1
+    scenario = load_default_scenario() if name == "default" else load_scenario(path)
+    errors = check_joint(scenario)
+    assert len(errors.rotation) == len(errors.translation) == 24
+    assert max(errors.rotation) < 0.15
+    assert max(errors.translation) < 0.1

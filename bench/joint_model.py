@@ -1,0 +1,104 @@
+"""How well the contact-aware joint model predicts the twin, joint by joint
+(``twin.model_check``): the rotation's error, the translation's tilt change and the tilt
+change when a pivoted bolt leaves the wall, against what the station's filter assumes.
+
+    .venv/bin/python bench/joint_model.py [--scenarios 'scenarios/*.yaml' ...]
+                                          [--poses 24] [--seed 7]
+                                          [--out bench/results/joint_model.json]
+
+Default: every shipped scenario and every held-out joint. Scenarios that share a joint
+and station (e.g. the M12 variants) give the same figures. Writes ``--out``::
+
+    {"scenarios": {NAME: {"file", "poses", "rotation_error": {"median", "max"},
+                          "translation_tilt_deg": {...}, "after_pivot_deg": {...},
+                          "release_deg": {"median", "p90", "max"}, "springback_deg",
+                          "per_pose": {"tilt_deg", "rotation_error", ...: [one per pose]}}},
+     "command"}
+
+and prints the table. The issue's bar for the model: rotations within 15 %, translations
+below 0.1 deg (``tests/twin/test_kinematics.py`` asserts it on three shipped joints).
+"""
+
+from __future__ import annotations
+
+import argparse
+import glob
+import json
+import os
+import shlex
+import sys
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+OUT = ROOT / "bench" / "results" / "joint_model.json"
+DEFAULT = [str(ROOT / "scenarios" / "*.yaml"), str(ROOT / "scenarios" / "heldout" / "*.yaml")]
+
+
+def stats(values: list[float], p90: bool = False) -> dict[str, float]:
+    out = {"median": float(np.median(values)), "max": float(np.max(values))}
+    if p90:
+        out["p90"] = float(np.percentile(values, 90))
+    return out
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--scenarios", nargs="+", default=DEFAULT,
+                        help="scenario files or globs (quote globs)")
+    parser.add_argument("--poses", type=int, default=24)
+    parser.add_argument("--seed", type=int, default=7)
+    parser.add_argument("--out", type=Path, default=OUT)
+    args = parser.parse_args(argv)
+    if args.poses < 1:
+        parser.error(f"--poses {args.poses}: expected at least 1")
+    if args.out.is_dir():
+        parser.error(f"--out {args.out}: is a folder; expected a .json file to write")
+    files = [f for pattern in args.scenarios for f in sorted(glob.glob(pattern))]
+    if not files:
+        parser.error(f"--scenarios {' '.join(args.scenarios)}: no file matches")
+    from twin.model_check import check_joint
+    from twin.scenario import ScenarioError, load_scenario
+
+    rows: dict[str, Any] = {}
+    print(f"{'scenario':24} {'rotation err':>16} {'translation deg':>16} "
+          f"{'after pivot deg':>16} {'release deg (median / p90 / max)':>34} {'filter':>7}")
+    for path in files:
+        try:
+            scenario = load_scenario(path)
+        except ScenarioError as err:
+            print(f"error: {err}", file=sys.stderr)
+            return 2
+        e = check_joint(scenario, args.poses, args.seed)
+        row = {"file": os.path.relpath(path, ROOT), "poses": args.poses,
+               "rotation_error": stats(e.rotation),
+               "translation_tilt_deg": stats(e.translation),
+               "after_pivot_deg": stats(e.after_pivot_deg),
+               "release_deg": stats(e.release_deg, p90=True),
+               "springback_deg": e.springback_deg,
+               "per_pose": {"tilt_deg": e.tilt_deg, "rotation_error": e.rotation,
+                            "translation_tilt_deg": e.translation,
+                            "after_pivot_deg": e.after_pivot_deg,
+                            "release_deg": e.release_deg}}
+        rows[scenario.name] = row
+        r, t, a, s = (row[k] for k in ("rotation_error", "translation_tilt_deg",
+                                       "after_pivot_deg", "release_deg"))
+        print(f"{scenario.name:24} {r['median']:7.1%} / {r['max']:6.1%} "
+              f"{t['median']:7.3f} / {t['max']:6.3f} {a['median']:7.3f} / {a['max']:6.3f} "
+              f"{s['median']:10.3f} / {s['p90']:6.3f} / {s['max']:6.3f}       "
+              f"{e.springback_deg:7.3f}", flush=True)
+    out = {"scenarios": rows, "seed": args.seed,
+           "command": shlex.join(["python", "bench/joint_model.py",
+                                  *(sys.argv[1:] if argv is None else argv)])}
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = args.out.with_suffix(".tmp")
+    tmp.write_text(json.dumps(out, indent=2) + "\n")
+    tmp.replace(args.out)
+    print(f"wrote {args.out}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
