@@ -107,11 +107,13 @@ def expand_scenarios(patterns: Sequence[str]) -> list[Path]:
     return out
 
 
-def _pick(rows: Sequence[dict[str, float]], n: int) -> list[dict[str, float]]:
+def _pick(rows: Sequence[dict[str, float]], n: int, keep: int | None = None
+          ) -> list[dict[str, float]]:
+    """About ``n`` rows spread over ``rows``, first and last included, and row ``keep``."""
     if len(rows) <= n:
         return list(rows)
-    idx = sorted({round(k * (len(rows) - 1) / (n - 1)) for k in range(n)})
-    return [rows[i] for i in idx]
+    idx = {round(k * (len(rows) - 1) / (n - 1)) for k in range(n)}
+    return [rows[i] for i in sorted(idx | ({keep} if keep is not None else set()))]
 
 
 def _fmt(value: float, spec: str) -> str:
@@ -126,7 +128,10 @@ def summary_lines(result: TrainResult) -> list[str]:
     if result.evals:
         lines.append(f"  {'step':>9}  {'success':>7}  {'return':>8}  {'steps':>5}  "
                      f"{'tilt deg':>8}  {'offset mm':>9}")
-        for e in _pick(result.evals, SUMMARY_ROWS):
+        best = result.best_eval
+        keep = None if best is None else next(i for i, e in enumerate(result.evals)
+                                              if e is best)
+        for e in _pick(result.evals, SUMMARY_ROWS, keep):
             lines.append(f"  {int(e['global_step']):>9}  {e['eval/success_rate']:>7.0%}  "
                          f"{_fmt(e['eval/mean_return'], '8.2f'):>8}  "
                          f"{_fmt(e['eval/mean_steps'], '5.1f'):>5}  "

@@ -24,12 +24,16 @@ them and returns their records. Tasks run on a ``Backend``:
   package installed and the scenario and FMU paths readable.
 
 Output in ``DIR``: ``results.parquet`` and ``results.csv`` (one row per episode, columns in
-``RESULT_COLUMNS``), ``trajectories.parquet`` (true pose per step, ``TRAJECTORY_COLUMNS``,
-step 0 = initial pose) and ``evaluation.json`` (what was evaluated). Each finished task is
-written atomically to ``DIR/parts/`` as it arrives; a rerun with the same ``DIR`` skips
-the tasks whose part exists (resume), so an interrupted run loses only tasks in flight.
+``RESULT_COLUMNS``; ``shaft_travel_mm`` is the length of the shaft's path in the episode,
+``travel_limited_moves`` the moves whose setpoint was scaled back onto the stage's travel
+circle ``episode.shaft_travel_max_mm``), ``trajectories.parquet`` (true pose per step,
+``TRAJECTORY_COLUMNS``, step 0 = initial pose) and ``evaluation.json`` (what was
+evaluated). Each finished task is written atomically to ``DIR/parts/`` as it arrives; a
+rerun with the same ``DIR`` skips the tasks whose part exists (resume), so an interrupted
+run loses only tasks in flight.
 A ``DIR`` whose seed or plant differs, or whose policy of the same name or scenario file
-of the same name has changed, is an error.
+of the same name has changed, is an error, and so are two scenarios of one ``name`` (the
+summary and the report group by it).
 
 User errors (no scenario file matched, a bad scenario file, a bad ``--policy``, Ray
 missing) print one line and exit with status 2.
@@ -388,8 +392,15 @@ def resolve_scenarios(patterns: Sequence[str]) -> list[ScenarioFile]:
     """Scenario files of the ``--scenarios`` arguments, loaded and checked (in order)."""
     files: list[ScenarioFile] = []
     keys: set[str] = set()
+    named: dict[str, Path] = {}
     for path in _expand(patterns):
         scenario = load_scenario(path)  # ScenarioError names the file and the field
+        if scenario.name in named:  # the tables and the report group episodes by name
+            raise EvaluateError(f"{path}: name = {scenario.name!r} is also the name of "
+                                f"{named[scenario.name]}; expected a name of its own for "
+                                "every scenario of an evaluation (the summary and the "
+                                "report group episodes by name)")
+        named[scenario.name] = path
         key = _unique(path.stem, keys)
         digest = hashlib.sha256(path.read_bytes()).hexdigest()
         files.append(ScenarioFile(key, path, scenario, digest))

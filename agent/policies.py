@@ -155,9 +155,8 @@ def run_spec(spec: str) -> tuple[Path, str]:
     path = Path(spec)
     if path.suffix == ".pt":
         if path.name not in MODEL_FILES:
-            raise PolicyError(f"--policy = {spec!r}: {path.name} is not a model file of a "
-                              f"run; expected a run folder or one of its "
-                              f"{' or '.join(MODEL_FILES)}")
+            raise PolicyError(f"{spec}: {path.name} is not a model file of a run; expected "
+                              f"a run folder or its {' or '.join(MODEL_FILES)}")
         return path.parent, path.name
     return path, "model.pt"
 

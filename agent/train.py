@@ -262,7 +262,7 @@ class _Run:
         if data["algo"] != self.algo.to_dict():
             raise ValueError(f"{where}: algorithm config {data['algo']!r} differs from "
                              f"{self.algo.to_dict()!r}")
-        if data["scenario"] != self._scenario_dumps():
+        if _current_dumps(data["scenario"]) != self._scenario_dumps():
             raise ValueError(f"{where}: a scenario of {self.settings['scenario_paths']} "
                              "changed since the checkpoint was written")
 
@@ -296,6 +296,16 @@ class _Run:
         self.evals.append({"global_step": float(ppo.global_step), **ev})
         if is_best(self.evals):
             save_model(self.run_dir, ppo, self.algo, BEST_MODEL)
+
+
+def _current_dumps(stored: list[Any]) -> list[Any] | None:
+    """A checkpoint's scenarios as this version writes them: a field added since gets its
+    default (which keeps the old behaviour), so an older run still resumes; None if one no
+    longer validates."""
+    try:
+        return [Scenario.model_validate(d).model_dump(mode="json") for d in stored]
+    except (ValueError, TypeError):  # pydantic's ValidationError is a ValueError
+        return None
 
 
 def eval_merit(ev: dict[str, float]) -> tuple[float, float]:

@@ -11,7 +11,7 @@ Training: ``bolttwin train --algo mappo`` (8 envs, FMU plant), its periodic eval
 they pick ``best.pt`` (``agent.train.is_best``). Judging: ``bolttwin evaluate`` of
 ``model.pt``, ``best.pt`` and ``geometric`` on ``--episodes`` episodes with seeds 0..N-1
 (disjoint from the training and the selection episodes), true-state acceptance. Runs and
-evaluations live in ``runs/bench-best-policy/`` and resume.
+evaluations live in ``runs/bench-best-policy/``, one folder per setting, and resume.
 
 Writes ``--out``: ``{"seeds": {SEED: {"best_step", "best_selection": {"success_rate",
 "mean_moves"}, "final": {...}, "best": {...}, "geometric": {...}}}, "mean": {"final",
@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import shlex
 import statistics
 import sys
@@ -54,7 +55,9 @@ def run_seed(seed: int, args: argparse.Namespace) -> tuple[dict[str, Any], pd.Da
     from agent.evaluate import EvalConfig, evaluate, make_backend, policy_keys
     from agent.train import train
 
-    run_dir = RUNS / f"mappo-s{seed}-{args.steps // 1000}k"
+    # every setting that makes it another run is in the folder's name (a resume must match)
+    tag = f"s{seed}-{args.steps}st-every{args.eval_every}x{args.eval_episodes}"
+    run_dir = RUNS / f"mappo-{tag}"
     result = train(SCENARIO, "mappo", args.steps, seed=seed, run_dir=run_dir, num_envs=8,
                    eval_every=args.eval_every, eval_episodes=args.eval_episodes,
                    progress=not args.no_progress, resume=(run_dir / "checkpoint.pt").exists())
@@ -62,7 +65,7 @@ def run_seed(seed: int, args: argparse.Namespace) -> tuple[dict[str, Any], pd.Da
     assert best is not None  # evaluations ran: --eval-episodes >= 1
     roles = {str(run_dir): "final", str(run_dir / "best.pt"): "best", "geometric": "geometric"}
     cfg = EvalConfig(list(roles), [str(SCENARIO)], args.episodes,
-                     RUNS / f"eval-s{seed}-{args.steps // 1000}k-{args.episodes}ep", seed=0)
+                     RUNS / f"eval-{tag}-{args.episodes}ep", seed=0)
     backend = make_backend(None, None)
     try:
         results = evaluate(cfg, backend, progress=not args.no_progress).results
@@ -109,7 +112,8 @@ def main(argv: list[str] | None = None) -> int:
                     for r in ("final", "best", "geometric")},
            "paired_moves": {"best_minus_final": paired(pooled, "best", "final"),
                             "best_minus_geometric": paired(pooled, "best", "geometric")},
-           "settings": {k: (str(v) if isinstance(v, Path) else v) for k, v in vars(args).items()},
+           "settings": {k: (os.path.relpath(v, ROOT) if isinstance(v, Path) else v)
+                        for k, v in vars(args).items()},
            "command": shlex.join(["python", "bench/best_policy.py", *(
                a for a in (sys.argv[1:] if argv is None else argv) if a != "--no-progress")])}
     args.out.parent.mkdir(parents=True, exist_ok=True)

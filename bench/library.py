@@ -15,7 +15,8 @@ policy, ``rule`` and ``geometric`` on every shipped scenario and on the held-out
 Writes ``bench/results/library.json``::
 
     {"scenarios": {NAME: {"mappo_library": {"success_rate", "mean_moves", "jam_rate",
-                                            "episodes"}, "rule": {...}, "geometric": {...}}},
+                                            "travel_limited_rate", "episodes"},
+                          "rule": {...}, "geometric": {...}}},
      "heldout": {NAME: {...}}, "budget_steps", "seeds", "train": {...}, "command"}
 
 and prints the table.
@@ -75,7 +76,9 @@ def table(results: pd.DataFrame) -> dict[str, dict[str, dict[str, float]]]:
     for (scenario, policy), g in results.groupby(["scenario", "policy"], sort=False):
         out.setdefault(str(scenario), {})[str(policy)] = {
             "success_rate": float(g["success"].mean()), "mean_moves": float(g["steps"].mean()),
-            "jam_rate": float(g["jam"].mean()), "episodes": len(g)}
+            "jam_rate": float(g["jam"].mean()),
+            "travel_limited_rate": float((g["travel_limited_moves"] > 0).mean()),
+            "episodes": len(g)}
     return out
 
 

@@ -9,7 +9,8 @@ scenario field), the same episodes for every value.
 
 Each value is a copy of the scenario with ``--field`` set (written to ``build/station/``,
 renamed ``NAME-FIELD-VALUE``, a pose table named by its absolute path) played by ``bolttwin
-evaluate`` (seeds 0..N-1, resumable in ``runs/bench-station/``).
+evaluate`` (seeds 0..N-1, resumable in ``runs/bench-station/``, one folder per copy,
+episode count and plant).
 
 Why the travel: the stage moves the shaft within a circle of ``shaft_travel_max_mm`` round
 the engagement position, and a setpoint outside it is scaled back onto it
@@ -34,9 +35,11 @@ failed).
 from __future__ import annotations
 
 import argparse
+import hashlib
 import json
 import math
 import os
+import re
 import sys
 from pathlib import Path
 from typing import Any
@@ -51,21 +54,38 @@ BUILD = ROOT / "build" / "station"
 RUNS = ROOT / "runs" / "bench-station"
 
 
+class StationError(ValueError):
+    """A ``--field``/``--values`` this bench cannot set; the message says why."""
+
+
 def station_copy(source: Path, field: str, value: Any, folder: Path) -> Path:
     """The scenario ``source`` with ``field`` (``section.name``) set to ``value``, as a
-    file in ``folder``."""
+    file in ``folder`` (its name: the source's stem and a digest of its path, the field,
+    the value made safe for a file name)."""
     data = yaml.safe_load(source.read_text(encoding="utf-8")) or {}
     section, name = field.split(".")
+    if not isinstance(data.get(section, {}), dict):
+        raise StationError(f"--field {field}: {section} is not a section of {source} (a "
+                           f"{type(data[section]).__name__}); expected SECTION.NAME, e.g. "
+                           "episode.shaft_travel_max_mm")
     data.setdefault(section, {})[name] = value
-    tag = f"{name}-{value}"
+    tag = f"{name}-{re.sub(r'[^A-Za-z0-9_.+-]+', '_', str(value))}"
     data["name"] = f"{data.get('name', source.stem)}-{tag}"
     table = (data.get("initial_pose") or {}).get("table")
-    if table is not None and not Path(table).is_absolute():  # the copy lives elsewhere
+    if isinstance(table, str) and not Path(table).is_absolute():  # the copy lives elsewhere
         data["initial_pose"]["table"] = str((source.parent / table).resolve())
     folder.mkdir(parents=True, exist_ok=True)
-    path = folder / f"{source.stem}-{tag}.yaml"
+    where = hashlib.sha256(str(source.resolve()).encode()).hexdigest()[:8]
+    path = folder / f"{source.stem}-{where}-{tag}.yaml"
     path.write_text(yaml.safe_dump(data, sort_keys=False), encoding="utf-8")
     return path
+
+
+def eval_folder(path: Path, episodes: int, plant: str) -> Path:
+    """Where the copy's evaluation lives: named by its content and the settings, so a
+    changed scenario or plant starts a folder of its own instead of clashing."""
+    digest = hashlib.sha256(path.read_bytes()).hexdigest()[:8]
+    return RUNS / f"{path.stem}-{digest}-{episodes}ep-{plant}"
 
 
 def summarise(results: pd.DataFrame, frames: int) -> dict[str, dict[str, float]]:
@@ -122,12 +142,16 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
 def copies(args: argparse.Namespace) -> dict[str, tuple[Path, int]]:
     """One checked scenario copy per value, with its frames per measurement
     (``ScenarioError`` names file, field, value)."""
-    from twin.scenario import load_scenario
+    from twin.scenario import ScenarioError, load_scenario
 
     out = {}
     for text in args.values:
         path = station_copy(args.scenario, args.field, yaml.safe_load(text), BUILD)
-        scenario = load_scenario(str(path))  # an unknown field or a bad value: raises
+        try:
+            scenario = load_scenario(str(path))  # an unknown field or a bad value: raises
+        except ScenarioError:
+            path.unlink(missing_ok=True)  # no copy of a rejected value is left behind
+            raise
         out[text] = path, scenario.sensing.frames_averaged
     return out
 
@@ -148,13 +172,13 @@ def main(argv: list[str] | None = None) -> int:
         try:
             for text, (path, frames) in files.items():
                 cfg = EvalConfig(list(args.policy), [str(path)], args.episodes,
-                                 RUNS / f"{path.stem}-{args.episodes}ep", seed=0,
+                                 eval_folder(path, args.episodes, args.plant), seed=0,
                                  plant=args.plant, acceptances=acceptances)
                 run = evaluate(cfg, backend, progress=not args.no_progress)
                 by_value[text] = summarise(run.results, frames)
         finally:
             backend.close()
-    except (EvaluateError, PolicyError, ScenarioError) as err:
+    except (EvaluateError, PolicyError, ScenarioError, StationError) as err:
         print(f"error: {err}", file=sys.stderr)
         return 2
     argv_used = sys.argv[1:] if argv is None else argv
@@ -181,9 +205,14 @@ def print_table(result: dict[str, Any]) -> None:
     print(f"{'value':>8} " + " ".join(f"{p[-40:]:>50}" for p in policies))
     for value, rows in result["values"].items():
         cells = [f"{r['success_rate']:6.1%} {r['mean_moves']:5.2f} mv {r['mean_frames']:5.1f} fr "
-                 f"{r['limited_episode_rate']:6.1%} ({r['failures_limited']:4.0%}) "
+                 f"{r['limited_episode_rate']:6.1%} ({_share(r['failures_limited'])}) "
                  f"{r['false_accept_rate']:5.1%} fa" for r in rows.values()]
         print(f"{value:>8} " + " ".join(f"{c:>50}" for c in cells))
+
+
+def _share(value: float) -> str:
+    """A share in whole percent, or "-" where there is none (no failure)."""
+    return "   -" if math.isnan(value) else f"{value:4.0%}"
 
 
 if __name__ == "__main__":

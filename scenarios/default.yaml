@@ -45,8 +45,7 @@ sensing:
   vision_noise_deg: 0.05    # assumed; the paper quotes no angle error
   vision_bias_mm: 0.0       # calibrated camera
   vision_bias_deg: 0.0
-  dropout_probability: 0.0  # every measurement arrives
-  frames_averaged: 1        # one frame per measurement
+  dropout_probability: 0.0  # every frame arrives
 
 episode:
   max_steps: 40

@@ -91,6 +91,9 @@ PlantKind = Literal["fmu", "inprocess"]
 ScenarioSpec = Scenario | str
 #: Height of the head above the plate as placed (the twin's bolt model places it so).
 BEARING_GAP_MM = BoltModelParams.__dataclass_fields__["bearing_gap_mm"].default
+#: A controller FMU's setpoint this close to the travel circle (relative) counts as
+#: scaled back onto it (``info["travel_limited"]``).
+TRAVEL_ON_CIRCLE_RTOL = 1e-9
 
 
 def make_plant(scenario: Scenario, kind: PlantKind, controller: str | None = None) -> Plant:
@@ -298,12 +301,16 @@ class BoltPostureEnv(gym.Env[np.ndarray, Any]):
 
     # ----------------------------------------------------------------- helpers
     def _move_to(self, setpoint: np.ndarray, limit: bool = True) -> tuple[float, float]:
-        """Take ``setpoint`` (scaled back onto the travel circle); returns the applied move."""
+        """Take ``setpoint`` (scaled back onto the travel circle, unless a controller FMU
+        kept to it itself: ``limit=False``); returns the applied move."""
         travel = self.scenario.episode.shaft_travel_max_mm
         radius = float(np.hypot(*setpoint))
-        self._travel_limited = limit and radius > travel
-        if self._travel_limited:
-            setpoint *= travel / radius
+        if limit:
+            self._travel_limited = radius > travel
+            if self._travel_limited:
+                setpoint *= travel / radius
+        else:  # the controller scaled it back onto the circle: it lies on it (to rounding)
+            self._travel_limited = radius >= travel * (1.0 - TRAVEL_ON_CIRCLE_RTOL)
         applied = (float(setpoint[0] - self._setpoint[0]), float(setpoint[1] - self._setpoint[1]))
         self._setpoint = setpoint
         return applied

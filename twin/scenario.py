@@ -382,9 +382,9 @@ class SensingConfig(_Section):
     dropout_probability: float = Field(0.0, ge=0, lt=1)
     """Chance that a measurement is lost; the agent then sees the previous one again."""
     frames_averaged: int = Field(1, ge=1, le=MAX_FRAMES_AVERAGED)
-    """Vision frames averaged into each measurement (at the start and after every move, the
-    bolt at rest): the noise falls by sqrt(frames_averaged), the bias does not; each extra
-    frame costs the station camera time (not simulated)."""
+    """Vision frames averaged into each measurement, 1 to 1000 (at the start and after every
+    move, the bolt at rest): the noise falls by sqrt(frames_averaged), the bias does not;
+    each extra frame costs the station camera time (not simulated)."""
 
     @property
     def frame_noise_mm(self) -> float:
@@ -607,7 +607,12 @@ class Scenario(_Section):
             f"within {e.max_steps} steps of {e.step_time_s:g} s",
             f"  reward: {e.reward} ({e.reward_normalisation} normalisation); vision noise "
             f"{sn.vision_noise_mm:g} mm, {sn.vision_noise_deg:g} deg"
+            + (f" per frame, {sn.frames_averaged} frames averaged per measurement "
+               f"({sn.frame_noise_mm:.3g} mm, {sn.frame_noise_deg:.3g} deg)"
+               if sn.frames_averaged > 1 else "")
             + (f", {sn.dropout_probability:g} frames lost" if sn.dropout_probability else ""),
+            f"  stage: moves up to {e.max_shaft_move_mm:g} mm per step and axis, travel "
+            f"{e.shaft_travel_max_mm:g} mm round the engagement position",
             f"  plant: servo {self.plant.servo_fmu}, bolt {self.plant.bolt_fmu}",
         ]
         return "\n".join(lines)

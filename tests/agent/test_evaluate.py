@@ -260,6 +260,16 @@ def test_a_bad_scenario_file_names_file_and_field(tmp_path: Path,
     assert not (tmp_path / "out" / "parts").exists()  # checked before anything ran
 
 
+def test_two_scenarios_of_one_name_are_one_error(tmp_path: Path,
+                                                 capsys: pytest.CaptureFixture[str]) -> None:
+    copy = tmp_path / "copy.yaml"  # a copy with one field changed keeps the name: default
+    copy.write_text("name: default\nsensing:\n  frames_averaged: 10\n")
+    err = _error(["--policy", "rule", "--scenarios", str(DEFAULT), str(copy)], tmp_path, capsys)
+    assert str(copy) in err and "name = 'default' is also the name of" in err
+    assert str(DEFAULT) in err
+    assert not (tmp_path / "out" / "parts").exists()
+
+
 def test_a_missing_run_folder_is_one_error(tmp_path: Path,
                                            capsys: pytest.CaptureFixture[str]) -> None:
     missing = tmp_path / "no_such_run"

@@ -160,18 +160,24 @@ def _play(env: BoltPostureEnv, policy: object | None, seed: int) -> list[tuple[f
         action = policy.act(obs) if policy is not None else None  # type: ignore[attr-defined]
         obs, _, terminated, truncated, info = env.step(action)
         rows.append((*info["pose"], *info["shaft_set_mm"], *info["move_mm"], terminated,
-                     truncated))
+                     truncated, info["travel_limited"]))
         done = terminated or truncated
     return rows
 
 
-def test_policy_fmu_in_the_loop_plays_the_torch_episodes(shaft_run: Path,
-                                                         policy_fmu: Path) -> None:
+@pytest.mark.parametrize("travel_mm", [None, 0.3])
+def test_policy_fmu_in_the_loop_plays_the_torch_episodes(shaft_run: Path, policy_fmu: Path,
+                                                         travel_mm: float | None) -> None:
     torch_policy = load_policy(str(shaft_run))
     layout = torch_policy.layout
-    plain = BoltPostureEnv(str(SCENARIO), "shaft", history=layout.history, estimate=False)
-    looped = BoltPostureEnv(str(SCENARIO), "shaft", history=layout.history, estimate=False,
+    scenario = load_default_scenario()
+    if travel_mm is not None:  # the FMU keeps to the circle itself, and says so alike
+        scenario = scenario.model_copy(update={"episode": scenario.episode.model_copy(
+            update={"shaft_travel_max_mm": travel_mm})})
+    plain = BoltPostureEnv(scenario, "shaft", history=layout.history, estimate=False)
+    looped = BoltPostureEnv(scenario, "shaft", history=layout.history, estimate=False,
                             controller=str(policy_fmu))
+    limited = 0
     try:
         for seed in (0, 7):
             want, got = _play(plain, torch_policy, seed), _play(looped, None, seed)
@@ -179,9 +185,11 @@ def test_policy_fmu_in_the_loop_plays_the_torch_episodes(shaft_run: Path,
             np.testing.assert_allclose(np.array(got, float), np.array(want, float),
                                        rtol=0, atol=1e-5)
             assert np.abs(np.array(want)[:, 6:8]).max() > 0.01  # the policy did move
+            limited += sum(row[-1] for row in want)
     finally:
         plain.close()
         looped.close()
+    assert (limited > 0) == (travel_mm is not None)
 
 
 def test_evaluate_with_the_policy_fmu_gives_the_torch_results(

@@ -356,6 +356,25 @@ def test_a_corrupt_checkpoint_is_a_value_error_naming_the_file(
               **TINY_RUN)
 
 
+def test_a_checkpoint_from_before_a_new_scenario_field_still_resumes(
+        tiny_run: TrainResult, tmp_path: Path) -> None:
+    # a checkpoint written before sensing.frames_averaged existed: its default keeps the run
+    run_dir = tmp_path / "run"
+    shutil.copytree(tiny_run.run_dir, run_dir)
+    path = run_dir / "checkpoint.pt"
+    data = torch.load(path, weights_only=True)
+    for dump in data["scenario"]:
+        del dump["sensing"]["frames_averaged"]
+    torch.save(data, path)
+    again = train(SCENARIO, "mappo_paper", TINY_STEPS, run_dir=run_dir, resume=True, **TINY_RUN)
+    assert again.finished
+    _same_parameters(tiny_run.run_dir, run_dir)
+    data["scenario"][0]["sensing"]["vision_noise_mm"] = 0.2  # a real change is still refused
+    torch.save(data, path)
+    with pytest.raises(ValueError, match="changed since the checkpoint was written"):
+        train(SCENARIO, "mappo_paper", TINY_STEPS, run_dir=run_dir, resume=True, **TINY_RUN)
+
+
 def test_resume_refuses_other_settings_and_fresh_runs_refuse_a_used_folder(
         tiny_run: TrainResult) -> None:
     with pytest.raises(ValueError, match=r"checkpoint.pt.*seed = 1, this run asks for 2"):

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import hashlib
 import math
 from pathlib import Path
 from typing import Any, get_args
@@ -74,12 +75,24 @@ def test_default_file_equals_model_defaults() -> None:
         name="default", description=load_default_scenario().description).model_dump()
 
 
+#: Fields added after scenarios/default.yaml was frozen. The file stays byte for byte as
+#: it was: its SHA-256 names the default scenario's episodes in evaluation folders, so an
+#: edit would refuse to resume every earlier evaluation of it. Such a field keeps the
+#: earlier behaviour at its default and is documented in scenarios/README.md.
+ADDED_AFTER_DEFAULT_FILE = {("sensing", "frames_averaged")}
+#: The file's SHA-256 (frozen).
+DEFAULT_FILE_SHA256 = "f2e356da7100add9df95f71801b67267bd568bcf1b3628fb22d2bfcd706742db"
+
+
 def test_default_file_writes_every_field() -> None:
     data = _default_data()
     assert set(data) == set(Scenario.model_fields)
     for section, info in Scenario.model_fields.items():
         if isinstance(info.annotation, type) and issubclass(info.annotation, BaseModel):
-            assert set(data[section]) == set(info.annotation.model_fields), section
+            later = {name for sec, name in ADDED_AFTER_DEFAULT_FILE if sec == section}
+            assert set(data[section]) == set(info.annotation.model_fields) - later, section
+    digest = hashlib.sha256(default_scenario_path().read_bytes()).hexdigest()
+    assert digest == DEFAULT_FILE_SHA256  # see ADDED_AFTER_DEFAULT_FILE
 
 
 def test_every_field_has_a_docstring() -> None:
