@@ -63,6 +63,7 @@ def main(argv: list[str] | None = None) -> int:
     from twin.scenario import ScenarioError, load_scenario
 
     rows: dict[str, Any] = {}
+    seen: dict[str, str] = {}
     print(f"{'scenario':24} {'rotation err':>16} {'translation deg':>16} "
           f"{'after pivot deg':>16} {'release deg (median / p90 / max)':>34} {'filter':>7}")
     for path in files:
@@ -71,6 +72,12 @@ def main(argv: list[str] | None = None) -> int:
         except ScenarioError as err:
             print(f"error: {err}", file=sys.stderr)
             return 2
+        if scenario.name in seen:
+            print(f"error: {path}: name = {scenario.name!r} is also the name of "
+                  f"{seen[scenario.name]}; expected a name of its own for every scenario "
+                  "(the table and the JSON are keyed by name)", file=sys.stderr)
+            return 2
+        seen[scenario.name] = path
         e = check_joint(scenario, args.poses, args.seed)
         row = {"file": os.path.relpath(path, ROOT), "poses": args.poses,
                "rotation_error": stats(e.rotation),

@@ -28,7 +28,7 @@ Writes ``--out``::
                         "failures_limited", "episodes"}}}, "command"}
 
 ``limited_episode_rate``: share of the episodes with at least one setpoint scaled back onto
-the travel circle; ``failures_limited``: share of the failed episodes with one (NaN: none
+the travel circle; ``failures_limited``: share of the failed episodes with one (null: none
 failed).
 """
 
@@ -37,7 +37,6 @@ from __future__ import annotations
 import argparse
 import hashlib
 import json
-import math
 import os
 import re
 import sys
@@ -52,6 +51,10 @@ DEFAULT_SCENARIO = ROOT / "scenarios" / "heldout" / "m24_coarse_normal.yaml"
 RESULTS = ROOT / "bench" / "results"
 BUILD = ROOT / "build" / "station"
 RUNS = ROOT / "runs" / "bench-station"
+
+
+#: Scenario fields that name a file relative to the scenario file.
+RELATIVE_PATHS = (("initial_pose", "table"), ("plant", "servo_fmu"), ("plant", "bolt_fmu"))
 
 
 class StationError(ValueError):
@@ -71,9 +74,10 @@ def station_copy(source: Path, field: str, value: Any, folder: Path) -> Path:
     data.setdefault(section, {})[name] = value
     tag = f"{name}-{re.sub(r'[^A-Za-z0-9_.+-]+', '_', str(value))}"
     data["name"] = f"{data.get('name', source.stem)}-{tag}"
-    table = (data.get("initial_pose") or {}).get("table")
-    if isinstance(table, str) and not Path(table).is_absolute():  # the copy lives elsewhere
-        data["initial_pose"]["table"] = str((source.parent / table).resolve())
+    for sec, key in RELATIVE_PATHS:  # the copy lives elsewhere: its files by absolute path
+        value_ = (data.get(sec) or {}).get(key) if isinstance(data.get(sec), dict) else None
+        if isinstance(value_, str) and value_ != "default" and not Path(value_).is_absolute():
+            data[sec][key] = str((source.parent / value_).resolve())
     folder.mkdir(parents=True, exist_ok=True)
     where = hashlib.sha256(str(source.resolve()).encode()).hexdigest()[:8]
     path = folder / f"{source.stem}-{where}-{tag}.yaml"
@@ -88,11 +92,11 @@ def eval_folder(path: Path, episodes: int, plant: str) -> Path:
     return RUNS / f"{path.stem}-{digest}-{episodes}ep-{plant}"
 
 
-def summarise(results: pd.DataFrame, frames: int) -> dict[str, dict[str, float]]:
+def summarise(results: pd.DataFrame, frames: int) -> dict[str, dict[str, float | None]]:
     """Per policy (and acceptance rule): success, moves, vision frames taken (``frames``
     per measurement, one measurement at the start and one per move), jams, false accepts
     and how often the stage reached its travel limit."""
-    out: dict[str, dict[str, float]] = {}
+    out: dict[str, dict[str, float | None]] = {}
     for (policy, acceptance), g in results.groupby(["policy", "acceptance"], sort=False):
         limited = g["travel_limited_moves"] > 0
         failed = ~g["success"].astype(bool)
@@ -103,7 +107,7 @@ def summarise(results: pd.DataFrame, frames: int) -> dict[str, dict[str, float]]
             "jam_rate": float(g["jam"].mean()),
             "false_accept_rate": float(g["false_accept"].mean()),
             "limited_episode_rate": float(limited.mean()),
-            "failures_limited": float(limited[failed].mean()) if failed.any() else math.nan,
+            "failures_limited": float(limited[failed].mean()) if failed.any() else None,
             "episodes": len(g)}
     return out
 
@@ -142,17 +146,27 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
 def copies(args: argparse.Namespace) -> dict[str, tuple[Path, int]]:
     """One checked scenario copy per value, with its frames per measurement
     (``ScenarioError`` names file, field, value)."""
+    from twin.plant import check_plant
     from twin.scenario import ScenarioError, load_scenario
 
     out = {}
-    for text in args.values:
-        path = station_copy(args.scenario, args.field, yaml.safe_load(text), BUILD)
-        try:
-            scenario = load_scenario(str(path))  # an unknown field or a bad value: raises
-        except ScenarioError:
-            path.unlink(missing_ok=True)  # no copy of a rejected value is left behind
-            raise
-        out[text] = path, scenario.sensing.frames_averaged
+    try:
+        for text in args.values:
+            path = station_copy(args.scenario, args.field, yaml.safe_load(text), BUILD)
+            out[text] = path, 1
+            try:  # an unknown field, a bad value, an FMU or mapping file that does not load
+                scenario = load_scenario(str(path))
+                if args.plant == "fmu":
+                    check_plant(scenario, str(path))
+            except ScenarioError as err:
+                raise StationError(f"--field {args.field} --values {text} (a copy of "
+                                   f"{args.scenario}): {str(err).removeprefix(f'{path}: ')}"
+                                   ) from None
+            out[text] = path, scenario.sensing.frames_averaged
+    except StationError:
+        for path, _ in out.values():  # no copy is left behind of a sweep that cannot run
+            path.unlink(missing_ok=True)
+        raise
     return out
 
 
@@ -210,9 +224,9 @@ def print_table(result: dict[str, Any]) -> None:
         print(f"{value:>8} " + " ".join(f"{c:>50}" for c in cells))
 
 
-def _share(value: float) -> str:
+def _share(value: float | None) -> str:
     """A share in whole percent, or "-" where there is none (no failure)."""
-    return "   -" if math.isnan(value) else f"{value:4.0%}"
+    return "   -" if value is None else f"{value:4.0%}"
 
 
 if __name__ == "__main__":
