@@ -34,6 +34,8 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
+from agent.runfiles import write_text
+
 ROOT = Path(__file__).resolve().parents[1]
 OUT = ROOT / "bench" / "results" / "best_policy.json"
 RUNS = ROOT / "runs" / "bench-best-policy"
@@ -117,9 +119,7 @@ def main(argv: list[str] | None = None) -> int:
            "command": shlex.join(["python", "bench/best_policy.py", *(
                a for a in (sys.argv[1:] if argv is None else argv) if a != "--no-progress")])}
     args.out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = args.out.with_suffix(".tmp")
-    tmp.write_text(json.dumps(out, indent=2) + "\n")
-    tmp.replace(args.out)
+    write_text(args.out, json.dumps(out, indent=2) + "\n")
     pm = out["paired_moves"]
     print("mean over seeds: " + ", ".join(
         f"{r} {m['success_rate']:.1%} {m['mean_moves']:.2f} mv" for r, m in out["mean"].items())

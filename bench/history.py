@@ -24,6 +24,8 @@ from typing import Any
 
 import torch
 
+from agent.runfiles import write_text
+
 ROOT = Path(__file__).resolve().parents[1]
 OUT = ROOT / "bench" / "results" / "history.json"
 RUNS = ROOT / "runs" / "bench-history"
@@ -85,9 +87,7 @@ def main() -> None:
                 "eval_episodes": args.eval_episodes,
                 "command": f"python bench/history.py --steps {args.steps} --seeds "
                            f"{' '.join(map(str, args.seeds))} --ks {' '.join(map(str, args.ks))}"}
-        tmp = args.out.with_suffix(".tmp")
-        tmp.write_text(json.dumps(data, indent=2) + "\n")
-        tmp.replace(args.out)
+        write_text(args.out, json.dumps(data, indent=2) + "\n")
 
     save()
     for estimate in (True, False):

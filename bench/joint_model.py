@@ -32,6 +32,8 @@ from typing import Any
 
 import numpy as np
 
+from agent.runfiles import write_text
+
 ROOT = Path(__file__).resolve().parents[1]
 OUT = ROOT / "bench" / "results" / "joint_model.json"
 DEFAULT = [str(ROOT / "scenarios" / "*.yaml"), str(ROOT / "scenarios" / "heldout" / "*.yaml")]
@@ -100,9 +102,7 @@ def main(argv: list[str] | None = None) -> int:
            "command": shlex.join(["python", "bench/joint_model.py",
                                   *(sys.argv[1:] if argv is None else argv)])}
     args.out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = args.out.with_suffix(".tmp")
-    tmp.write_text(json.dumps(out, indent=2) + "\n")
-    tmp.replace(args.out)
+    write_text(args.out, json.dumps(out, indent=2) + "\n")
     print(f"wrote {args.out}")
     return 0
 

@@ -41,6 +41,8 @@ from typing import Any
 import numpy as np
 import torch
 
+from agent.runfiles import write_text
+
 ROOT = Path(__file__).resolve().parents[1]
 OUT = ROOT / "bench" / "results" / "learning.json"
 RUNS = ROOT / "runs" / "bench-learning"
@@ -223,9 +225,7 @@ def main() -> None:
                       "_settings": {**vars(args), "out": str(args.out)},
                       "command": "python bench/learning.py"}
             args.out.parent.mkdir(parents=True, exist_ok=True)
-            tmp = args.out.with_suffix(".tmp")
-            tmp.write_text(json.dumps(result, indent=2, default=str) + "\n")
-            tmp.replace(args.out)
+            write_text(args.out, json.dumps(result, indent=2, default=str) + "\n")
     summary = summarise(runs, args.steps)
     print(f"{'method':20} {'to 90 %':>8} {'to 95 %':>8} {'final succ':>10} {'moves':>6} "
           f"{'false acc':>9} {'tilt deg':>8} {'offset mm':>9}")

@@ -32,6 +32,8 @@ from typing import Any
 
 import pandas as pd
 
+from agent.runfiles import write_text
+
 ROOT = Path(__file__).resolve().parents[1]
 OUT = ROOT / "bench" / "results" / "library.json"
 RUNS = ROOT / "runs" / "bench-library"
@@ -112,9 +114,7 @@ def main() -> None:
               "command": f"python bench/library.py --steps {args.steps} --seed {args.seed} "
                          f"--envs {args.envs} --episodes {args.episodes} --plant {args.plant}"}
     args.out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = args.out.with_suffix(".tmp")
-    tmp.write_text(json.dumps(result, indent=2) + "\n")
-    tmp.replace(args.out)
+    write_text(args.out, json.dumps(result, indent=2) + "\n")
     _print("shipped scenarios (trained on): success, mean moves, jams", shipped)
     _print("held-out joints (never trained on)", heldout)
     print(f"\ntraining: {trained['env_steps']} env steps in {trained['wall_s']:.0f} s "

@@ -46,6 +46,8 @@ from typing import Any
 import pandas as pd
 import yaml
 
+from agent.runfiles import write_text
+
 ROOT = Path(__file__).resolve().parents[1]
 DEFAULT_SCENARIO = ROOT / "scenarios" / "heldout" / "m24_coarse_normal.yaml"
 RESULTS = ROOT / "bench" / "results"
@@ -144,29 +146,27 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
 
 
 def copies(args: argparse.Namespace) -> dict[str, tuple[Path, int]]:
-    """One checked scenario copy per value, with its frames per measurement
-    (``ScenarioError`` names file, field, value)."""
+    """One checked scenario copy per value, with its frames per measurement;
+    ``StationError`` naming the value (and no copy left behind) if one cannot run."""
     from twin.plant import check_plant
     from twin.scenario import ScenarioError, load_scenario
 
-    out = {}
-    try:
-        for text in args.values:
-            path = station_copy(args.scenario, args.field, yaml.safe_load(text), BUILD)
-            out[text] = path, 1
-            try:  # an unknown field, a bad value, an FMU or mapping file that does not load
-                scenario = load_scenario(str(path))
-                if args.plant == "fmu":
-                    check_plant(scenario, str(path))
-            except ScenarioError as err:
-                raise StationError(f"--field {args.field} --values {text} (a copy of "
-                                   f"{args.scenario}): {str(err).removeprefix(f'{path}: ')}"
-                                   ) from None
-            out[text] = path, scenario.sensing.frames_averaged
-    except StationError:
-        for path, _ in out.values():  # no copy is left behind of a sweep that cannot run
-            path.unlink(missing_ok=True)
-        raise
+    out: dict[str, tuple[Path, int]] = {}
+    made: list[Path] = []
+    for text in args.values:
+        path = station_copy(args.scenario, args.field, yaml.safe_load(text), BUILD)
+        made.append(path)
+        try:  # an unknown field, a bad value, an FMU or mapping file that does not load
+            scenario = load_scenario(str(path))
+            if args.plant == "fmu":
+                check_plant(scenario, str(path))
+        except ScenarioError as err:
+            for copy in made:
+                copy.unlink(missing_ok=True)
+            raise StationError(f"--field {args.field} --values {text} (a copy of "
+                               f"{args.scenario}): {str(err).removeprefix(f'{path}: ')}"
+                               ) from None
+        out[text] = path, scenario.sensing.frames_averaged
     return out
 
 
@@ -202,9 +202,7 @@ def main(argv: list[str] | None = None) -> int:
               "command": "python bench/station.py " + " ".join(
                   a for a in argv_used if a != "--no-progress")}
     args.out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = args.out.with_suffix(".tmp")
-    tmp.write_text(json.dumps(result, indent=2) + "\n")
-    tmp.replace(args.out)
+    write_text(args.out, json.dumps(result, indent=2) + "\n")
     print_table(result)
     print(f"wrote {args.out}")
     return 0

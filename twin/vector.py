@@ -38,6 +38,8 @@ from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space, concatenate, create_empty_array
 
 log = logging.getLogger(__name__)
+#: What a round trip to a worker process that died raises.
+LOST = (EOFError, ConnectionResetError, BrokenPipeError)
 EnvFactory = Callable[[], gym.Env[Any, Any]]
 StepResult = tuple[Any, Any, bool, bool, dict[str, Any]]
 #: Seeds of replacement workers are offset so they never replay the crashed episode.
@@ -261,12 +263,15 @@ class ProcessVectorEnv(WorkerVectorEnv):
         self._restart(g)
         return self._new_streams(g)
 
+    def _call(self, g: int, command: str, payload: Any) -> Any:
+        """One round trip to worker ``g``; a lost worker raises one of ``LOST``."""
+        self._pipes[g].send((command, payload))
+        return self._pipes[g].recv()
+
     def _new_streams(self, g: int) -> list[tuple[Any, dict[str, Any]]]:
         """Reset group ``g``'s envs, each from a new seed stream."""
-        kwargs = [{"seed": stream_seed(self._seeds[i], self.restarts[i])}
-                  for i in self.groups[g]]
-        self._pipes[g].send(("reset", kwargs))
-        return self._pipes[g].recv()  # type: ignore[no-any-return]
+        return self._call(g, "reset", [{"seed": stream_seed(self._seeds[i], self.restarts[i])}
+                                       for i in self.groups[g]])  # type: ignore[no-any-return]
 
     def _reset_again(self, g: int, kwargs: list[dict[str, Any]]
                      ) -> list[tuple[Any, dict[str, Any]]]:
@@ -274,9 +279,8 @@ class ProcessVectorEnv(WorkerVectorEnv):
         same episodes, or a resume's replays), then new seed streams if it dies again."""
         self._restart(g)
         try:
-            self._pipes[g].send(("reset", kwargs))
-            return self._pipes[g].recv()  # type: ignore[no-any-return]
-        except (EOFError, ConnectionResetError, BrokenPipeError):
+            return self._call(g, "reset", kwargs)  # type: ignore[no-any-return]
+        except LOST:
             return self._replace(g)
 
     def _broadcast(self, command: str, payloads: Sequence[Any],
@@ -315,17 +319,12 @@ class ProcessVectorEnv(WorkerVectorEnv):
         group = self.groups[g]
         message = f"worker of envs {group} died; replaced"
         if self.recovery is not None:
-            pipe = self._pipes[g]
-
-            def call(command: str, payload: Any) -> Any:
-                pipe.send((command, payload))
-                return pipe.recv()
-
             try:
-                redone = replay_and_redo(call, group, self.recovery, actions)
+                redone = replay_and_redo(lambda command, payload: self._call(g, command, payload),
+                                         group, self.recovery, actions)
                 if redone is not None:
                     return redone
-            except (EOFError, ConnectionResetError, BrokenPipeError):
+            except LOST:
                 message = f"worker of envs {group} died again while replaying; replaced"
                 self._restart(g)
         return [lost_episode(obs, info, message) for obs, info in self._new_streams(g)]

@@ -263,6 +263,11 @@ def test_float_step_multiples_accepted(tmp_path: Path) -> None:
     ("episode", "tilt_tol_deg", 0.0, "expected greater than 0"),
     ("episode", "reward", "dense", "'adaptive'"),
     ("sensing", "vision_noise_mm", -0.1, "expected greater than or equal to 0"),
+    ("sensing", "frames_averaged", 0, "expected greater than or equal to 1"),
+    ("sensing", "frames_averaged", 1001, "expected less than or equal to 1000"),
+    ("sensing", "frames_averaged", 2.5, "valid integer"),
+    ("sensing", "frames_averaged", True, "valid integer"),
+    ("episode", "shaft_travel_max_mm", 0.0, "expected greater than 0"),
     ("station", "socket_stiffness_n_per_mm", float("inf"), "finite number"),
 ])
 def test_wrong_types_and_ranges(tmp_path: Path, section: str, field: str, value: object,
