@@ -651,13 +651,18 @@ def summary_table(results: pd.DataFrame) -> str:
         episodes=("success", "size"), success=("success", "mean"), steps=("steps", "mean"),
         jams=("jam", "sum"), false=("false_accept", "sum"),
         limited=("travel_limited_moves", lambda moves: int((moves > 0).sum())))
-    lines = [f"{'policy':16} {'acceptance':10} {'scenario':24} {'episodes':>8} {'success':>8} "
-             f"{'mean moves':>10} {'jams':>5} {'false acc':>9} {'at travel limit':>15}"]
+    keys = list(grouped.index)
+    # columns as wide as their longest entry: run labels ("RUN-best") outgrow a fixed width
+    wp, wa, ws = (max([len(head), *(len(str(k[i])) for k in keys)])
+                  for i, head in enumerate(("policy", "acceptance", "scenario")))
+    lines = [f"{'policy':{wp}} {'acceptance':{wa}} {'scenario':{ws}} {'episodes':>8} "
+             f"{'success':>8} {'mean moves':>10} {'jams':>5} {'false acc':>9} "
+             f"{'at travel limit':>15}"]
     for r in grouped.itertuples():
         policy, acceptance, scenario = r.Index
-        lines.append(f"{policy!s:16} {acceptance!s:10} {scenario!s:24} {int(r.episodes):8d} "
-                     f"{r.success:8.1%} {r.steps:10.1f} {int(r.jams):5d} {int(r.false):9d} "
-                     f"{int(r.limited):15d}")
+        lines.append(f"{policy!s:{wp}} {acceptance!s:{wa}} {scenario!s:{ws}} "
+                     f"{int(r.episodes):8d} {r.success:8.1%} {r.steps:10.1f} {int(r.jams):5d} "
+                     f"{int(r.false):9d} {int(r.limited):15d}")
     return "\n".join(lines)
 
 

@@ -4,6 +4,7 @@ change when a pivoted bolt leaves the wall, against what the station's filter as
 
     .venv/bin/python bench/joint_model.py [--scenarios 'scenarios/*.yaml' ...]
                                           [--poses 24] [--seed 7]
+                                          [--weight-moment as_placed|every_pose]
                                           [--out bench/results/joint_model.json]
 
 Default: every shipped scenario and every held-out joint. Scenarios that share a joint
@@ -15,7 +16,9 @@ and station (e.g. the M12 variants) give the same figures. Writes ``--out``::
                           "per_pose": {"tilt_deg", "rotation_error", ...: [one per pose]}}},
      "command"}
 
-and prints the table. The issue's bar for the model: rotations within 15 %, translations
+and prints the table. ``--weight-moment`` plays every joint with that
+``station.weight_moment`` (default: each scenario's own, ``as_placed`` in every shipped
+one). The issue's bar for the model: rotations within 15 %, translations
 below 0.1 deg (``tests/twin/test_kinematics.py`` asserts it on three shipped joints).
 """
 
@@ -52,6 +55,8 @@ def main(argv: list[str] | None = None) -> int:
                         help="scenario files or globs (quote globs)")
     parser.add_argument("--poses", type=int, default=24)
     parser.add_argument("--seed", type=int, default=7)
+    parser.add_argument("--weight-moment", choices=["as_placed", "every_pose"], default=None,
+                        help="station.weight_moment for every joint (default: the file's)")
     parser.add_argument("--out", type=Path, default=OUT)
     args = parser.parse_args(argv)
     if args.poses < 1:
@@ -80,8 +85,12 @@ def main(argv: list[str] | None = None) -> int:
                   "(the table and the JSON are keyed by name)", file=sys.stderr)
             return 2
         seen[scenario.name] = path
+        if args.weight_moment is not None:
+            scenario = scenario.model_copy(update={"station": scenario.station.model_copy(
+                update={"weight_moment": args.weight_moment})})
         e = check_joint(scenario, args.poses, args.seed)
         row = {"file": os.path.relpath(path, ROOT), "poses": args.poses,
+               "weight_moment": scenario.station.weight_moment,
                "rotation_error": stats(e.rotation),
                "translation_tilt_deg": stats(e.translation),
                "after_pivot_deg": stats(e.after_pivot_deg),

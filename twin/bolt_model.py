@@ -107,6 +107,13 @@ class BoltModelParams:
     """Regularisation velocity of the friction law: below it friction grows with the
     sliding speed. Smaller is stiffer and closer to stiction, and costs Newton iterations
     (0.05 mm/s ran 5x slower on random actions than 1 mm/s; the servo moves at 20 mm/s)."""
+    weight_moment_every_pose: float = 0.0
+    """0: the socket carries the bolt's weight and the weight's moment about the head
+    centre as placed at reset (every initial pose is at rest, but after a pivot the
+    moment left over turns the bolt back towards its initial tilt wherever it passes the
+    float's slip moment: a heavy bolt, e.g. M24x90, turns back by up to 1.3 deg on
+    leaving the wall). 1: it carries both at every pose (the posture never feels the
+    weight). A Real 0/1, as an FMU parameter."""
     time_step_s: float = 1e-2
     """Fixed step of the implicit integrator."""
     newmark_gamma: float = 0.8
@@ -429,7 +436,7 @@ IMPLAUSIBLE_PENETRATION_M = 1e-4
 FMU_PHYSICS_PARAMS = ("friction_wall", "friction_bearing", "socket_stiffness_n_per_mm",
                       "socket_axial_stiffness_n_per_mm", "socket_rot_stiffness_nmm_per_deg",
                       "socket_angular_play_deg", "socket_slip_moment_nmm",
-                      "washer_stiffness_n_per_mm", "time_step_s")
+                      "washer_stiffness_n_per_mm", "weight_moment_every_pose", "time_step_s")
 
 
 class BoltOutputs(NamedTuple):
@@ -465,6 +472,9 @@ class BoltModel:
     """
 
     def __init__(self, params: BoltModelParams) -> None:
+        if params.weight_moment_every_pose not in (0.0, 1.0):
+            raise ValueError(f"weight_moment_every_pose = {params.weight_moment_every_pose}: "
+                             "expected 0 (as placed) or 1 (at every pose)")
         self.params = params
         self.geometry = params.geometry
         self._sc: Any = None
@@ -564,9 +574,12 @@ class BoltModel:
         self._axis0 = [float(v) for v in rot[:, 2]]
         inertia = self._inertia()
         mass = inertia.Mass()
+        # Carried at every pose: the weight and the socket's counter-load cancel in every
+        # pose, which is no weight and no counter-load at all.
+        gravity = 0.0 if p.weight_moment_every_pose else GRAVITY_M_S2
         info = mbs.CreateRigidBody(inertia=inertia, referencePosition=face.tolist(),
                                    referenceRotationMatrix=rot.tolist(),
-                                   gravity=[0.0, 0.0, -GRAVITY_M_S2],
+                                   gravity=[0.0, 0.0, -gravity],
                                    nodeType=exu.NodeType.RotationRxyz, returnDict=True)
         body, node = info["bodyNumber"], info["nodeNumber"]
         ground = mbs.AddObject(eii.ObjectGround())
@@ -585,7 +598,7 @@ class BoltModel:
         # The socket carries the weight as placed: counter-force at the head centre and
         # counter-moment of the weight about it (COM is below the head centre).
         com_world = face + rot @ np.asarray(inertia.com)
-        weight = np.array([0.0, 0.0, -mass * GRAVITY_M_S2])
+        weight = np.array([0.0, 0.0, -mass * gravity])
         moment = np.cross(com_world - head_world, weight)
         m_head_pos = mbs.AddMarker(eii.MarkerBodyPosition(bodyNumber=body,
                                                           localPosition=[0, 0, k2]))

@@ -77,6 +77,7 @@ def model_params(scenario: Scenario) -> BoltModelParams:
         socket_rot_stiffness_nmm_per_deg=st.socket_rot_stiffness_nmm_per_deg,
         socket_angular_play_deg=st.socket_angular_play_deg,
         socket_slip_moment_nmm=st.socket_slip_moment_nmm,
+        weight_moment_every_pose=float(st.weight_moment == "every_pose"),
         washer_stiffness_n_per_mm=jt.washer_stiffness_n_per_mm)
 
 

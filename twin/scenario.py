@@ -178,6 +178,11 @@ class StationConfig(_Section):
     """Free angular play of the head in the socket before the rotational spring acts."""
     socket_slip_moment_nmm: float = Field(3.0, gt=0)
     """Tilt moment at which the socket's float slips and follows the bolt."""
+    weight_moment: Literal["as_placed", "every_pose"] = "as_placed"
+    """Where the socket carries the bolt's weight and its moment about the head: as placed
+    at reset (every initial pose at rest; after a pivot the moment left over turns a heavy
+    bolt back towards its initial tilt once it passes the float's slip moment), or at
+    every pose (the posture never feels the weight)."""
     socket_disengage_mm: float = Field(0.5, gt=0)
     """Lateral socket deflection (shaft vs head) at which the socket slips off the head."""
     servo_v_max_mm_s: float = Field(20.0, gt=0)

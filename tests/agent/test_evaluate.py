@@ -19,6 +19,7 @@ from agent.evaluate import (
     main,
     part_paths,
     plan_evaluation,
+    summary_table,
 )
 from agent.policies import ControllerPolicy, PolicyError, RandomPolicy, load_policy
 from twin.controllers import geometric_action, rule_action
@@ -151,6 +152,24 @@ def test_table_rows_wrap_round(tmp_path: Path) -> None:
     assert run.results["seed"].tolist() == [7, 8, 9]
     first = run.results[[f"init_{n}" for n in POSE]].to_numpy(float)
     np.testing.assert_allclose(first[0], first[2])
+
+
+def test_summary_columns_fit_long_policy_labels() -> None:
+    """A run's best.pt label ("RUN-best") is longer than a fixed column: every row's
+    figures still start under their headers, and the numbers are the group's."""
+    rows = [{"policy": policy, "acceptance": "true_state", "scenario": "default",
+             "success": success, "steps": steps, "jam": False, "false_accept": False,
+             "travel_limited_moves": limited}
+            for policy, success, steps, limited in [
+                ("rule", True, 4, 0), ("rule", False, 40, 2),
+                ("library-mappo-s0-long-name-best", True, 3, 0)]]
+    lines = summary_table(pd.DataFrame(rows)).splitlines()
+    assert len(lines) == 3
+    column = lines[0].index("success") + len("success")  # right-aligned under it
+    assert lines[1][column - len("50.0%"):column] == "50.0%"
+    assert lines[2][column - len("100.0%"):column] == "100.0%"
+    assert lines[1].split()[-1] == "1" and lines[2].split()[-1] == "0"  # at travel limit
+    assert lines[2].startswith("library-mappo-s0-long-name-best ")
 
 
 def test_moves_at_the_travel_limit_are_counted(tmp_path: Path) -> None:

@@ -2,15 +2,18 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
 import pytest
 
+from twin.bolt_model import BoltModel
 from twin.geometry import JointGeometry
 from twin.kinematics import JointKinematics, Pose
 from twin.model_check import check_joint
-from twin.scenario import load_default_scenario, load_scenario
+from twin.plant import model_params
+from twin.scenario import Scenario, load_default_scenario, load_scenario
 
 KIN = JointKinematics(clearance_mm=0.75, lever_mm=24.0, top_lever_mm=4.0)
 T = KIN.lever_mm - KIN.top_lever_mm  # plate thickness
@@ -137,3 +140,33 @@ def test_against_the_twin_rotation_within_15_percent_translation_below_0_1_deg(
     assert len(errors.rotation) == len(errors.translation) == 24
     assert max(errors.rotation) < 0.15
     assert max(errors.translation) < 0.1
+
+
+def _weight_moment(scenario: Scenario, mode: str) -> Scenario:
+    return scenario.model_copy(update={"station": scenario.station.model_copy(
+        update={"weight_moment": mode})})
+
+
+@pytest.mark.slow
+def test_a_heavy_bolt_turns_back_on_release_only_while_its_weight_is_carried_as_placed(
+        ) -> None:
+    """M24x90 (0.4 kg, centre of mass 30-odd mm below the head centre): after a pivot
+    of a few degrees, the weight's moment left over by the counter-moment as placed is
+    several N mm, past the float's 3 N mm slip moment, so on leaving the wall the bolt
+    turns back towards its initial tilt, further the bigger the pivot. Carried at every
+    pose, the release is the socket's elastic spring-back the filter assumes."""
+    m24 = load_scenario("scenarios/heldout/m24_coarse_normal.yaml")
+    placed = check_joint(_weight_moment(m24, "as_placed"), poses=8)
+    every = check_joint(_weight_moment(m24, "every_pose"), poses=8)
+    assert placed.tilt_deg == every.tilt_deg  # the same poses
+    assert max(every.release_deg) <= every.springback_deg
+    assert np.median(placed.release_deg) > 2 * every.springback_deg
+    big = int(np.argmax(placed.tilt_deg))  # grows with the pivot
+    assert placed.release_deg[big] > 4 * every.springback_deg
+
+
+def test_the_weight_moment_switch_takes_only_its_two_values() -> None:
+    params = dataclasses.replace(model_params(load_default_scenario()),
+                                 weight_moment_every_pose=0.5)
+    with pytest.raises(ValueError, match=r"weight_moment_every_pose = 0.5: expected 0"):
+        BoltModel(params)

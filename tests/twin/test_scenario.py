@@ -79,7 +79,7 @@ def test_default_file_equals_model_defaults() -> None:
 #: it was: its SHA-256 names the default scenario's episodes in evaluation folders, so an
 #: edit would refuse to resume every earlier evaluation of it. Such a field keeps the
 #: earlier behaviour at its default and is documented in scenarios/README.md.
-ADDED_AFTER_DEFAULT_FILE = {("sensing", "frames_averaged")}
+ADDED_AFTER_DEFAULT_FILE = {("sensing", "frames_averaged"), ("station", "weight_moment")}
 #: The file's SHA-256 (frozen).
 DEFAULT_FILE_SHA256 = "f2e356da7100add9df95f71801b67267bd568bcf1b3628fb22d2bfcd706742db"
 
