@@ -49,6 +49,18 @@ def stats(values: list[float], p90: bool = False) -> dict[str, float]:
     return out
 
 
+def _name(path: str) -> str | None:
+    """The ``name:`` of a scenario file, for the table's width (None if unreadable: the
+    loop below reports it)."""
+    import yaml
+
+    try:
+        data = yaml.safe_load(Path(path).read_text(encoding="utf-8"))
+    except (OSError, yaml.YAMLError):
+        return None
+    return str(data["name"]) if isinstance(data, dict) and "name" in data else None
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--scenarios", nargs="+", default=DEFAULT,
@@ -71,8 +83,13 @@ def main(argv: list[str] | None = None) -> int:
 
     rows: dict[str, Any] = {}
     seen: dict[str, str] = {}
-    print(f"{'scenario':24} {'rotation err':>16} {'translation deg':>16} "
-          f"{'after pivot deg':>16} {'release deg (median / p90 / max)':>34} {'filter':>7}")
+    names = [n for n in (_name(f) for f in files) if n is not None]
+    width = max([len("scenario"), *map(len, names)])
+    print(f"{'scenario':{width}} {'weight moment':13} {'rotation err':>16} "
+          f"{'translation deg':>16} {'after pivot deg':>16} "
+          f"{'release deg (median / p90 / max)':>34} {'filter':>7}")
+    print(f"{'':{width}} {'':13} {'median / max':>16} {'median / max':>16} "
+          f"{'median / max':>16}")
     for path in files:
         try:
             scenario = load_scenario(path)
@@ -103,9 +120,10 @@ def main(argv: list[str] | None = None) -> int:
         rows[scenario.name] = row
         r, t, a, s = (row[k] for k in ("rotation_error", "translation_tilt_deg",
                                        "after_pivot_deg", "release_deg"))
-        print(f"{scenario.name:24} {r['median']:7.1%} / {r['max']:6.1%} "
+        print(f"{scenario.name:{width}} {scenario.station.weight_moment:13} "
+              f"{r['median']:7.1%} / {r['max']:6.1%} "
               f"{t['median']:7.3f} / {t['max']:6.3f} {a['median']:7.3f} / {a['max']:6.3f} "
-              f"{s['median']:10.3f} / {s['p90']:6.3f} / {s['max']:6.3f}       "
+              f"{s['median']:20.3f} / {s['p90']:5.3f} / {s['max']:5.3f} "
               f"{e.springback_deg:7.3f}", flush=True)
     out = {"scenarios": rows, "seed": args.seed,
            "command": shlex.join(["python", "bench/joint_model.py",

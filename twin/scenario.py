@@ -617,7 +617,9 @@ class Scenario(_Section):
                if sn.frames_averaged > 1 else "")
             + (f", {sn.dropout_probability:g} frames lost" if sn.dropout_probability else ""),
             f"  stage: moves up to {e.max_shaft_move_mm:g} mm per step and axis, travel "
-            f"{e.shaft_travel_max_mm:g} mm round the engagement position",
+            f"{e.shaft_travel_max_mm:g} mm round the engagement position"
+            + ("; the socket carries the weight's moment at every pose"
+               if self.station.weight_moment == "every_pose" else ""),
             f"  plant: servo {self.plant.servo_fmu}, bolt {self.plant.bolt_fmu}",
         ]
         return "\n".join(lines)

@@ -367,3 +367,11 @@ def test_clearance_below_sampling_margin(tmp_path: Path) -> None:
     message = _error(tmp_path, _with("joint", hole_diameter_mm=12.01))
     assert "joint.hole_diameter_mm = 12.01" in message
     assert "sampling margin" in message
+
+
+def test_summary_says_when_the_weight_moment_is_carried_at_every_pose() -> None:
+    scn = load_default_scenario()
+    every = scn.model_copy(update={"station": scn.station.model_copy(
+        update={"weight_moment": "every_pose"})})
+    assert "weight's moment at every pose" in every.summary()
+    assert "weight" not in scn.summary()
