@@ -181,8 +181,9 @@ class StationConfig(_Section):
     weight_moment: Literal["as_placed", "every_pose"] = "as_placed"
     """Where the socket carries the bolt's weight and its moment about the head: as placed
     at reset (every initial pose at rest; after a pivot the moment left over turns a heavy
-    bolt back towards its initial tilt once it passes the float's slip moment), or at
-    every pose (the posture never feels the weight)."""
+    bolt back towards its initial tilt once it passes the float's slip moment: the M24x90
+    held-out joint by up to 1.3 deg), or at every pose (the posture never feels the
+    weight). The default keeps every published figure the twin's (docs/RESULTS.md)."""
     socket_disengage_mm: float = Field(0.5, gt=0)
     """Lateral socket deflection (shaft vs head) at which the socket slips off the head."""
     servo_v_max_mm_s: float = Field(20.0, gt=0)
