@@ -410,6 +410,9 @@ class CoSimFMU:
         _SINKS[self._token] = self._sink
         self._refs_cache: dict[tuple[str, ...], RealRefs] = {}
         self._broken = False  # an Error/Fatal status was returned (see _note_failure)
+        self._pythonfmu = (md.generationTool or "").startswith("PythonFMU")
+        self._logging_on = False
+        self._poisoned = False  # see _note_failure
 
     def __repr__(self) -> str:
         return (f"CoSimFMU({self.instance_name!r}, FMI {self.fmi_version}, {self.phase}, "
@@ -473,8 +476,16 @@ class CoSimFMU:
         """Recent (status, text) messages the FMU logged (cleared by each FMUCallError)."""
         return list(self._sink.messages)
 
-    def instantiate(self, logging_on: bool = False) -> None:
-        """Load the binary and create the instance (reusing the extracted files)."""
+    def instantiate(self, logging_on: bool | None = None) -> None:
+        """Load the binary and create the instance (reusing the extracted files).
+
+        ``logging_on`` None: on for FMUs that PythonFMU generated (it tells only a logging
+        instance why the model raised, so the error would say just "Fatal"; they log
+        nothing else while all goes well), off for the others (a vendor's FMU may log
+        every step at debug level)."""
+        if logging_on is None:
+            logging_on = self._pythonfmu
+        self._logging_on = logging_on
         if self._slave is not None:
             raise FMUError(f"{self.instance_name}: already instantiated")
         if not self.unzip_dir.is_dir():
@@ -566,6 +577,10 @@ class CoSimFMU:
         """Back to the state right after ``instantiate()``; call ``setup()`` next."""
         if self._slave is None:
             raise FMUError(f"{self.instance_name}: not instantiated")
+        if self._poisoned:  # a new instance instead (see _note_failure)
+            self.free()
+            self.instantiate(self._logging_on)
+            return
         with self._guard():
             self._slave.reset()
         self._broken = False
@@ -578,7 +593,8 @@ class CoSimFMU:
         self._live[0] = None
         self._live = [None]
         self.phase = NOT_INSTANTIATED
-        if slave is not None:
+        poisoned, self._poisoned, self._broken = self._poisoned, False, False
+        if slave is not None and not poisoned:
             slave.freeInstance()  # void in FMI; also unloads the library
 
     def close(self) -> None:
@@ -783,6 +799,12 @@ class CoSimFMU:
         # fail again, so close() skips it (set_state/reset clear the flag).
         if status >= 3:
             self._broken = True
+        # PythonFMU answers a model's exception with Fatal after releasing the instance's
+        # Python objects, and releases them again on fmi2Reset or fmi2FreeInstance: a
+        # double release that crashes the process later. Such an instance is left as it
+        # is (a leak) and never called again.
+        if status == 4 and self._pythonfmu:
+            self._poisoned = True
 
     def _fmi3_logger(self) -> Any:
         sink, name = self._sink, self.instance_name

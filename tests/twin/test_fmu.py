@@ -7,6 +7,7 @@ import math
 import shutil
 import subprocess
 import zipfile
+from collections.abc import Callable
 from pathlib import Path
 
 import fmpy
@@ -197,6 +198,20 @@ def test_fmu_messages_reach_the_python_logger(servo_fmu_path: Path,
 
 
 # ------------------------------------------------------------------------------ life cycle
+
+
+def test_a_pythonfmu_model_that_raises_is_quoted_in_the_error(
+        fmu_path: Callable[[str], Path]) -> None:
+    """PythonFMU tells only a logging instance why the model raised: its FMUs are
+    instantiated with logging on, so the error quotes the model's own message (with
+    logging off it said only "returned Fatal"), and a reset FMU sets up again."""
+    with CoSimFMU(fmu_path("BoltExudyn")) as fmu:
+        fmu.instantiate()
+        with pytest.raises(FMUFatal, match=r"weight_moment_every_pose = 0\.5: expected 0"):
+            fmu.setup(0.0, {"weight_moment_every_pose": 0.5})
+        fmu.reset()
+        fmu.setup(0.0, {"weight_moment_every_pose": 1.0})
+        assert fmu.phase == "stepping"
 
 
 def test_unknown_parameter_is_rejected_before_any_fmi_call(servo_fmu_path: Path) -> None:
