@@ -4,6 +4,7 @@ controllers on the same episodes.
 
     .venv/bin/python bench/library.py [--steps 300000] [--seed 0] [--envs 8]
                                       [--episodes 200] [--plant fmu]
+                                      [--weight-moment as_placed|every_pose]
 
 Training: ``bolttwin train --scenario 'scenarios/*.yaml' --algo mappo`` (each episode
 draws one of the shipped scenarios), resumed from its checkpoint if interrupted, in
@@ -20,6 +21,11 @@ Writes ``bench/results/library.json``::
      "heldout": {NAME: {...}}, "budget_steps", "seeds", "train": {...}, "command"}
 
 and prints the table.
+
+``--weight-moment MODE`` trains and judges on copies of every scenario with
+``station.weight_moment: MODE`` (in ``build/library-MODE/``, named as the originals in the
+JSON), in run folders and a default ``--out`` (``bench/results/library_MODE.json``) of
+their own.
 """
 
 from __future__ import annotations
@@ -27,6 +33,7 @@ from __future__ import annotations
 import argparse
 import glob
 import json
+import os
 from pathlib import Path
 from typing import Any
 
@@ -45,8 +52,8 @@ POLICIES = ("mappo_library", "rule", "geometric")
 def train_library(args: argparse.Namespace) -> dict[str, Any]:
     from agent.train import train
 
-    run_dir = RUNS / f"mappo-s{args.seed}-{args.steps // 1000}k"
-    result = train(LIBRARY, "mappo", args.steps, seed=args.seed, run_dir=run_dir,
+    run_dir = RUNS / f"mappo-s{args.seed}-{args.steps // 1000}k{args.tag}"
+    result = train(args.library, "mappo", args.steps, seed=args.seed, run_dir=run_dir,
                    num_envs=args.envs, plant=args.plant, eval_every=args.eval_every,
                    eval_episodes=args.eval_episodes, progress=not args.no_progress,
                    resume=(run_dir / "checkpoint.pt").exists())
@@ -70,6 +77,7 @@ def evaluate_on(files: list[str], run_dir: str, out: Path, args: argparse.Namesp
         backend.close()
     results = run.results.copy()
     results["policy"] = results["policy"].replace({Path(run_dir).name: "mappo_library"})
+    results["scenario"] = results["scenario"].str.removesuffix(args.suffix)
     return results
 
 
@@ -93,6 +101,22 @@ def _print(title: str, rows: dict[str, dict[str, dict[str, float]]]) -> None:
         print(f"{scenario:24} " + " ".join(f"{c:>26}" for c in cells))
 
 
+def copies_of(args: argparse.Namespace) -> None:
+    """Point ``args`` at copies of every scenario with ``--weight-moment`` set."""
+    from station import station_copy  # bench/station.py: this script's folder is on the path
+
+    mode = args.weight_moment
+    folder = ROOT / "build" / f"library-{mode}"
+    args.library = [str(station_copy(Path(f), "station.weight_moment", mode, folder))
+                    for f in LIBRARY]
+    args.heldout = [str(station_copy(Path(f), "station.weight_moment", mode, folder))
+                    for f in HELDOUT]
+    args.tag, args.suffix = f"-{mode}", f"-weight_moment-{mode}"
+    args.out = args.out or OUT.with_name(f"library_{mode}.json")
+    # the copies' pose tables stay where the originals are (by absolute path)
+    os.environ["BOLTTWIN_ALLOW_OUTSIDE_TABLES"] = "1"
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--steps", type=int, default=300_000)
@@ -103,16 +127,26 @@ def main() -> None:
     parser.add_argument("--eval-episodes", type=int, default=60)
     parser.add_argument("--plant", choices=["fmu", "inprocess"], default="fmu")
     parser.add_argument("--no-progress", action="store_true")
-    parser.add_argument("--out", type=Path, default=OUT)
+    parser.add_argument("--weight-moment", choices=["as_placed", "every_pose"], default=None,
+                        help="station.weight_moment of every scenario (default: the files')")
+    parser.add_argument("--out", type=Path, default=None)
     args = parser.parse_args()
+    args.library, args.heldout, args.tag, args.suffix = LIBRARY, HELDOUT, "", ""
+    if args.weight_moment is not None:
+        copies_of(args)
+    args.out = args.out or OUT
     trained = train_library(args)
-    tag = f"s{args.seed}-{args.steps // 1000}k-{args.episodes}ep"
-    shipped = table(evaluate_on(LIBRARY, trained["run_dir"], RUNS / f"eval-{tag}", args))
-    heldout = table(evaluate_on(HELDOUT, trained["run_dir"], RUNS / f"heldout-{tag}", args))
+    tag = f"s{args.seed}-{args.steps // 1000}k-{args.episodes}ep{args.tag}"
+    shipped = table(evaluate_on(args.library, trained["run_dir"], RUNS / f"eval-{tag}", args))
+    heldout = table(evaluate_on(args.heldout, trained["run_dir"], RUNS / f"heldout-{tag}",
+                                args))
     result = {"scenarios": shipped, "heldout": heldout, "budget_steps": args.steps,
               "seeds": [args.seed], "episodes": args.episodes, "train": trained,
+              "weight_moment": args.weight_moment,
               "command": f"python bench/library.py --steps {args.steps} --seed {args.seed} "
-                         f"--envs {args.envs} --episodes {args.episodes} --plant {args.plant}"}
+                         f"--envs {args.envs} --episodes {args.episodes} --plant {args.plant}"
+                         + (f" --weight-moment {args.weight_moment}" if args.weight_moment
+                            else "")}
     args.out.parent.mkdir(parents=True, exist_ok=True)
     write_text(args.out, json.dumps(result, indent=2) + "\n")
     _print("shipped scenarios (trained on): success, mean moves, jams", shipped)
