@@ -23,6 +23,7 @@ from typing import Any
 
 import numpy as np
 
+from twin.bolt_model import BoltModelError
 from twin.fmu import FMUError
 from twin.scenario import (
     ALLOW_OUTSIDE_TABLES_ENV,
@@ -207,7 +208,9 @@ def main(argv: Sequence[str] | None = None,
     apply_table_flag(args)
     try:
         return int(args.func(args))
-    except (ScenarioError, FMUError, ValueError, OSError) as err:  # OSError: a last resort
+    # BoltModelError: the in-process plant's own (e.g. a stale compiled contact law); OSError:
+    # a last resort
+    except (ScenarioError, FMUError, BoltModelError, ValueError, OSError) as err:
         print(f"error: {err}", file=sys.stderr)
         return 2
 

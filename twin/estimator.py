@@ -17,7 +17,8 @@ Extended Kalman filter on ``x = (theta_xz, theta_yz, s_x, s_y)`` (deg, mm):
   the predicted tilt change (the model is within 15 % on rotations) plus a floor, and
   ``MODEL_OFFSET_ERROR`` of the move for the offsets;
 * update with the frame ``z`` (``R`` = the scenario's vision noise): the usual gain; a lost
-  frame (dropout) skips the update.
+  frame (dropout) skips the update; a prediction that broke down (a singular or non-finite
+  covariance) restarts the filter from the frame (``restarts``).
 
 The floating socket's spring-back is part of the motion model: after a pivot the socket
 holds an elastic deflection (up to ``springback_deg``, the angular play plus the slip
@@ -78,6 +79,8 @@ class PoseEstimator:
         self.x = np.zeros(4)
         self.p = self._r.copy()
         self.frames = 0
+        self.restarts = 0
+        """Times the filter started again from a frame (see ``_restart``)."""
         self.loaded = np.zeros(2)
         """The socket's elastic deflection (deg): the tilt change a release will undo."""
         self._sigma, self._sigma_of = np.zeros(4), None
@@ -87,6 +90,7 @@ class PoseEstimator:
         self.x = np.asarray(frame, dtype=float).copy()
         self.p = self._r.copy()
         self.frames = 1
+        self.restarts = 0
         self.loaded = np.zeros(2)
 
     @property
@@ -162,11 +166,32 @@ class PoseEstimator:
         if frame is None:
             self.x, self.p = x_pred_a, p_pred
             return
-        gain = p_pred @ np.linalg.inv(p_pred + self._r)
-        self.x = x_pred_a + gain @ (np.array(frame, dtype=float) - x_pred_a)
+        z = np.array(frame, dtype=float)
+        try:
+            gain = p_pred @ np.linalg.inv(p_pred + self._r)
+        except np.linalg.LinAlgError:  # see _restart
+            self._restart(z)
+            return
+        x_new = x_pred_a + gain @ (z - x_pred_a)
         p_new = (_EYE4 - gain) @ p_pred
+        if not (np.isfinite(x_new).all() and np.isfinite(p_new).all()):
+            self._restart(z)
+            return
+        self.x = x_new
         self.p = 0.5 * (p_new + p_new.T)
         self.frames += 1
+
+    def _restart(self, z: np.ndarray) -> None:
+        """Start again from the frame ``z``: the prediction broke down. Forward differences
+        across a change of contact (a crossing that reaches or leaves the wall within the
+        difference step) can give a Jacobian so large that the predicted covariance is
+        singular to working precision, or not finite; the frame is then all the filter
+        can trust. Counted in ``restarts``."""
+        self.x = z.copy()
+        self.p = self._r.copy()
+        self.loaded = np.zeros(2)
+        self.frames += 1
+        self.restarts += 1
 
 
 __all__ = ["PoseEstimator"]

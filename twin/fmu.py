@@ -515,6 +515,8 @@ class CoSimFMU:
     def setup(self, start_time: float = 0.0, parameters: Mapping[str, float] | None = None,
               stop_time: float | None = None, tolerance: float | None = None) -> None:
         """Set parameters / start values, then enter and exit initialisation mode."""
+        if self._poisoned:
+            self._not_instantiated()
         if self.phase != INSTANTIATED:
             raise FMUError(f"{self.instance_name}: setup() needs a freshly instantiated or reset "
                            f"FMU, not one that is {self.phase}")
@@ -642,6 +644,9 @@ class CoSimFMU:
         return self.fmi_version == "3.0" and bool(self._terminate_flag.value)
 
     def _not_instantiated(self) -> NoReturn:
+        if self._poisoned:
+            raise FMUError(f"{self.instance_name}: returned Fatal, after which this PythonFMU "
+                           "instance cannot be called again; call reset() for a new one")
         raise FMUError(f"{self.instance_name}: not instantiated (call instantiate() first)")
 
     def _bind_fast_path(self) -> None:
@@ -774,7 +779,7 @@ class CoSimFMU:
         if not self.can_get_and_set_state:
             raise FMUError(f"{self.instance_name}: {what}() needs canGetAndSetFMUstate, which "
                            "this FMU does not declare")
-        if self._slave is None:
+        if self._slave is None or self._poisoned:
             self._not_instantiated()
         return self._slave
 
@@ -805,6 +810,7 @@ class CoSimFMU:
         # is (a leak) and never called again.
         if status == 4 and self._pythonfmu:
             self._poisoned = True
+            self._unbind_fast_path()  # do_step/read/write now raise (_not_instantiated)
 
     def _fmi3_logger(self) -> Any:
         sink, name = self._sink, self.instance_name

@@ -80,3 +80,29 @@ def test_leaving_the_wall_springs_the_tilt_back_by_the_sockets_deflection() -> N
     assert np.all(est.loaded == 0) and est.sigma[0] > before
     est.update((0.1, 0.0), None)  # nothing left to give back
     assert est.pose[0] == pytest.approx(1.67, abs=1e-6)
+
+
+class _BrokenJacobian(JointKinematics):
+    """A joint model whose forward differences crossed a change of contact: a Jacobian so
+    large that the predicted covariance is singular to working precision."""
+
+    def wall_gap_mm(self, pose: Pose) -> float:
+        return 0.0  # at the wall: the Jacobian is used
+
+    def fd_jacobian(self, *args: object, **kwargs: object) -> list[list[float]]:
+        return [[1e150] * 4 for _ in range(4)]
+
+
+@pytest.mark.filterwarnings("ignore:overflow encountered")
+@pytest.mark.parametrize("scale", [1e150, 1e200])  # singular / not finite
+def test_a_broken_prediction_restarts_the_filter_from_the_frame(scale: float) -> None:
+    kin = _BrokenJacobian(clearance_mm=0.75, lever_mm=24.0, top_lever_mm=4.0)
+    kin.fd_jacobian = lambda *a, **k: [[scale] * 4 for _ in range(4)]  # type: ignore[method-assign]
+    est = PoseEstimator(kin, sigma_deg=0.05, sigma_mm=0.1)
+    est.reset(Pose(0.5, 0.2, 0.1, -0.1))
+    frame = Pose(0.3, 0.1, 0.2, -0.1)
+    est.update((0.1, 0.0), frame)  # numpy.linalg.LinAlgError before
+    assert est.pose == frame and est.restarts == 1 and est.frames == 2
+    assert est.sigma == pytest.approx([0.05, 0.05, 0.1, 0.1])
+    est.reset(frame)
+    assert est.restarts == 0

@@ -209,9 +209,14 @@ def test_a_pythonfmu_model_that_raises_is_quoted_in_the_error(
         fmu.instantiate()
         with pytest.raises(FMUFatal, match=r"weight_moment_every_pose = 0\.5: expected 0"):
             fmu.setup(0.0, {"weight_moment_every_pose": 0.5})
+        for call in (lambda: fmu.setup(0.0, {}), lambda: fmu.do_step(0.0, 0.01),
+                     fmu.get_state):  # the dead instance is never called again
+            with pytest.raises(FMUError, match="cannot be called again; call reset"):
+                call()
         fmu.reset()
         fmu.setup(0.0, {"weight_moment_every_pose": 1.0})
         assert fmu.phase == "stepping"
+        fmu.do_step(0.0, 0.01)
 
 
 def test_unknown_parameter_is_rejected_before_any_fmi_call(servo_fmu_path: Path) -> None:
