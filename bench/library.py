@@ -8,10 +8,11 @@ controllers on the same episodes.
 
 Training: ``bolttwin train --scenario 'scenarios/*.yaml' --algo mappo`` (each episode
 draws one of the shipped scenarios), resumed from its checkpoint if interrupted, in
-``runs/bench-library/mappo-s<seed>``. Evaluation: ``bolttwin evaluate`` of the trained
-policy, ``rule`` and ``geometric`` on every shipped scenario and on the held-out joints of
-``scenarios/heldout/`` (never trained on), ``--episodes`` episodes each with seeds 0..N-1
-(the same episodes for every policy; disjoint from the training seeds), resumable.
+``runs/bench-library/mappo-s<seed>-<steps/1000>k[-MODE]``. Evaluation: ``bolttwin
+evaluate`` of the trained policy, ``rule`` and ``geometric`` on every shipped scenario and
+on the held-out joints of ``scenarios/heldout/`` (never trained on), ``--episodes``
+episodes each with seeds 0..N-1 (the same episodes for every policy; disjoint from the
+training seeds), resumable.
 
 Writes ``bench/results/library.json``::
 
@@ -22,10 +23,11 @@ Writes ``bench/results/library.json``::
 
 and prints the table.
 
+A seed other than 0 writes ``bench/results/library_s<seed>.json`` by default.
 ``--weight-moment MODE`` trains and judges on copies of every scenario with
 ``station.weight_moment: MODE`` (in ``build/library-MODE/``, named as the originals in the
-JSON), in run folders and a default ``--out`` (``bench/results/library_MODE.json``) of
-their own.
+JSON), in run folders and a default ``--out`` (``bench/results/library_MODE[_s<seed>].json``)
+of their own.
 """
 
 from __future__ import annotations
@@ -101,6 +103,11 @@ def _print(title: str, rows: dict[str, dict[str, dict[str, float]]]) -> None:
         print(f"{scenario:24} " + " ".join(f"{c:>26}" for c in cells))
 
 
+def _seed_suffix(seed: int) -> str:
+    """``library.json`` is seed 0's; other seeds write ``library_s<seed>.json``."""
+    return f"_s{seed}" if seed else ""
+
+
 def copies_of(args: argparse.Namespace) -> None:
     """Point ``args`` at copies of every scenario with ``--weight-moment`` set."""
     from station import station_copy  # bench/station.py: this script's folder is on the path
@@ -112,7 +119,7 @@ def copies_of(args: argparse.Namespace) -> None:
     args.heldout = [str(station_copy(Path(f), "station.weight_moment", mode, folder))
                     for f in HELDOUT]
     args.tag, args.suffix = f"-{mode}", f"-weight_moment-{mode}"
-    args.out = args.out or OUT.with_name(f"library_{mode}.json")
+    args.out = args.out or OUT.with_name(f"library_{mode}{_seed_suffix(args.seed)}.json")
     # the copies' pose tables stay where the originals are (by absolute path)
     os.environ["BOLTTWIN_ALLOW_OUTSIDE_TABLES"] = "1"
 
@@ -134,7 +141,7 @@ def main() -> None:
     args.library, args.heldout, args.tag, args.suffix = LIBRARY, HELDOUT, "", ""
     if args.weight_moment is not None:
         copies_of(args)
-    args.out = args.out or OUT
+    args.out = args.out or OUT.with_name(f"library{_seed_suffix(args.seed)}.json")
     trained = train_library(args)
     tag = f"s{args.seed}-{args.steps // 1000}k-{args.episodes}ep{args.tag}"
     shipped = table(evaluate_on(args.library, trained["run_dir"], RUNS / f"eval-{tag}", args))

@@ -184,9 +184,9 @@ class PoseEstimator:
     def _restart(self, z: np.ndarray) -> None:
         """Start again from the frame ``z``: the prediction broke down. Forward differences
         across a change of contact (a crossing that reaches or leaves the wall within the
-        difference step) can give a Jacobian so large that the predicted covariance is
-        singular to working precision, or not finite; the frame is then all the filter
-        can trust. Counted in ``restarts``."""
+        difference step) can give a Jacobian so large that the predicted covariance plus
+        the vision noise is singular in floating point (the noise is lost next to it), or
+        not finite; the frame is then all the filter can trust. Counted in ``restarts``."""
         self.x = z.copy()
         self.p = self._r.copy()
         self.loaded = np.zeros(2)
