@@ -6,7 +6,8 @@
 
 User errors (bad scenario, missing FMU) print one line naming the file and the problem
 and exit with status 2; no traceback. ``check-scenario`` also checks each scenario's plant
-(its FMUs and mapping files, as ``demo`` and ``train`` would) unless ``--no-plant-check``.
+(its FMUs and mapping files, as ``demo`` and ``train`` would, and one reset of the plant
+that initialises both FMUs) unless ``--no-plant-check``.
 Commands that load scenarios take ``--allow-outside-tables``: a pose table may then lie
 outside the scenario's folder tree (it sets ``BOLTTWIN_ALLOW_OUTSIDE_TABLES=1``, which
 worker processes inherit).
@@ -27,6 +28,7 @@ from twin.bolt_model import BoltModelError
 from twin.fmu import FMUError
 from twin.scenario import (
     ALLOW_OUTSIDE_TABLES_ENV,
+    Scenario,
     ScenarioError,
     default_scenario_path,
     load_scenario,
@@ -101,6 +103,7 @@ def cmd_check_scenario(args: argparse.Namespace) -> int:
             scenario = load_scenario(path)
             if not args.no_plant_check:
                 check_plant(scenario, str(path))
+                _first_reset(scenario, str(path))
         except ScenarioError as err:
             print(f"error: {err}", file=sys.stderr)
             status = 2
@@ -113,6 +116,21 @@ def cmd_check_scenario(args: argparse.Namespace) -> int:
               f"[{lo[1]:+.2f}, {hi[1]:+.2f}] deg; offset x [{lo[2]:+.3f}, {hi[2]:+.3f}] mm, "
               f"y [{lo[3]:+.3f}, {hi[3]:+.3f}] mm\n")
     return status
+
+
+def _first_reset(scenario: Scenario, source: str) -> None:
+    """One reset of the scenario's FMU plant, both FMUs initialised from its first seeded
+    pose: what opening the FMUs cannot show (a model that raises on initialisation, e.g.
+    a compiled contact law older than its sources)."""
+    from twin.env import BoltPostureEnv
+
+    env = BoltPostureEnv(scenario)
+    try:
+        env.reset(seed=0)
+    except (FMUError, BoltModelError) as err:
+        raise ScenarioError(f"{source}: the plant does not initialise: {err}") from None
+    finally:
+        env.close()
 
 
 def cmd_inspect_fmu(args: argparse.Namespace) -> int:
