@@ -49,18 +49,6 @@ def stats(values: list[float], p90: bool = False) -> dict[str, float]:
     return out
 
 
-def _name(path: str) -> str | None:
-    """The ``name:`` of a scenario file, for the table's width (None if unreadable: the
-    loop below reports it)."""
-    import yaml
-
-    try:
-        data = yaml.safe_load(Path(path).read_text(encoding="utf-8"))
-    except (OSError, yaml.YAMLError):
-        return None
-    return str(data["name"]) if isinstance(data, dict) and "name" in data else None
-
-
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--scenarios", nargs="+", default=DEFAULT,
@@ -81,30 +69,31 @@ def main(argv: list[str] | None = None) -> int:
     from twin.model_check import check_joint
     from twin.scenario import ScenarioError, load_scenario
 
-    rows: dict[str, Any] = {}
-    seen: dict[str, str] = {}
-    names = [n for n in (_name(f) for f in files) if n is not None]
-    width = max([len("scenario"), *map(len, names)])
-    print(f"{'scenario':{width}} {'weight moment':13} {'rotation err':>16} "
-          f"{'translation deg':>16} {'after pivot deg':>16} "
-          f"{'release deg (median / p90 / max)':>34} {'filter':>7}")
-    print(f"{'':{width}} {'':13} {'median / max':>16} {'median / max':>16} "
-          f"{'median / max':>16}")
+    scenarios: dict[str, tuple[str, Any]] = {}  # name -> (file, scenario), all checked first
     for path in files:
         try:
             scenario = load_scenario(path)
         except ScenarioError as err:
             print(f"error: {err}", file=sys.stderr)
             return 2
-        if scenario.name in seen:
+        if scenario.name in scenarios:
             print(f"error: {path}: name = {scenario.name!r} is also the name of "
-                  f"{seen[scenario.name]}; expected a name of its own for every scenario "
-                  "(the table and the JSON are keyed by name)", file=sys.stderr)
+                  f"{scenarios[scenario.name][0]}; expected a name of its own for every "
+                  "scenario (the table and the JSON are keyed by name)", file=sys.stderr)
             return 2
-        seen[scenario.name] = path
         if args.weight_moment is not None:
             scenario = scenario.model_copy(update={"station": scenario.station.model_copy(
                 update={"weight_moment": args.weight_moment})})
+        scenarios[scenario.name] = (path, scenario)
+
+    rows: dict[str, Any] = {}
+    width = max([len("scenario"), *map(len, scenarios)])
+    print(f"{'scenario':{width}} {'weight moment':13} {'rotation err':>16} "
+          f"{'translation deg':>16} {'after pivot deg':>16} "
+          f"{'release deg (median / p90 / max)':>34} {'filter':>7}")
+    print(f"{'':{width}} {'':13} {'median / max':>16} {'median / max':>16} "
+          f"{'median / max':>16}")
+    for path, scenario in scenarios.values():
         e = check_joint(scenario, args.poses, args.seed)
         row = {"file": os.path.relpath(path, ROOT), "poses": args.poses,
                "weight_moment": scenario.station.weight_moment,

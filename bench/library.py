@@ -108,20 +108,17 @@ def _seed_suffix(seed: int) -> str:
     return f"_s{seed}" if seed else ""
 
 
-def copies_of(args: argparse.Namespace) -> None:
-    """Point ``args`` at copies of every scenario with ``--weight-moment`` set."""
+def copies_of(mode: str) -> tuple[list[str], list[str]]:
+    """Copies of the library and the held-out joints with ``station.weight_moment: mode``,
+    in ``build/library-MODE/`` (named ``NAME-weight_moment-MODE``)."""
     from station import station_copy  # bench/station.py: this script's folder is on the path
 
-    mode = args.weight_moment
     folder = ROOT / "build" / f"library-{mode}"
-    args.library = [str(station_copy(Path(f), "station.weight_moment", mode, folder))
-                    for f in LIBRARY]
-    args.heldout = [str(station_copy(Path(f), "station.weight_moment", mode, folder))
-                    for f in HELDOUT]
-    args.tag, args.suffix = f"-{mode}", f"-weight_moment-{mode}"
-    args.out = args.out or OUT.with_name(f"library_{mode}{_seed_suffix(args.seed)}.json")
+    copy = [str(station_copy(Path(f), "station.weight_moment", mode, folder))
+            for f in (*LIBRARY, *HELDOUT)]
     # the copies' pose tables stay where the originals are (by absolute path)
     os.environ["BOLTTWIN_ALLOW_OUTSIDE_TABLES"] = "1"
+    return copy[:len(LIBRARY)], copy[len(LIBRARY):]
 
 
 def main() -> None:
@@ -138,10 +135,11 @@ def main() -> None:
                         help="station.weight_moment of every scenario (default: the files')")
     parser.add_argument("--out", type=Path, default=None)
     args = parser.parse_args()
-    args.library, args.heldout, args.tag, args.suffix = LIBRARY, HELDOUT, "", ""
-    if args.weight_moment is not None:
-        copies_of(args)
-    args.out = args.out or OUT.with_name(f"library{_seed_suffix(args.seed)}.json")
+    mode = args.weight_moment
+    args.library, args.heldout = copies_of(mode) if mode else (LIBRARY, HELDOUT)
+    args.tag, args.suffix = (f"-{mode}", f"-weight_moment-{mode}") if mode else ("", "")
+    args.out = args.out or OUT.with_name(
+        f"library{'_' + mode if mode else ''}{_seed_suffix(args.seed)}.json")
     trained = train_library(args)
     tag = f"s{args.seed}-{args.steps // 1000}k-{args.episodes}ep{args.tag}"
     shipped = table(evaluate_on(args.library, trained["run_dir"], RUNS / f"eval-{tag}", args))

@@ -483,13 +483,13 @@ class CoSimFMU:
         instance why the model raised, so the error would say just "Fatal"; they log
         nothing else while all goes well), off for the others (a vendor's FMU may log
         every step at debug level)."""
-        if logging_on is None:
-            logging_on = self._pythonfmu
-        self._logging_on = logging_on
         if self._slave is not None:
             raise FMUError(f"{self.instance_name}: already instantiated")
         if not self.unzip_dir.is_dir():
             raise FMUError(f"{self.instance_name}: closed (the extracted files are gone)")
+        if logging_on is None:
+            logging_on = self._pythonfmu
+        self._logging_on = logging_on
         kwargs = dict(guid=self.model_description.guid, unzipDirectory=str(self.unzip_dir),
                       modelIdentifier=self.model_identifier, instanceName=self.instance_name)
         v2 = self.fmi_version == "2.0"

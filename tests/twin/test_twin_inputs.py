@@ -228,6 +228,15 @@ def test_check_scenario_checks_the_plant(tmp_path: Path, fmu_dir: Path,
     assert cli(["check-scenario", str(path)]) == 0
 
 
+@pytest.mark.parametrize("value", ["carried", "1", "true"])
+def test_a_bad_weight_moment_names_file_field_value_and_choices(
+        value: str, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    path = _scenario(tmp_path, f"name: t\nstation:\n  weight_moment: {value}\n")
+    err = _cli_error(["check-scenario", "--no-plant-check", str(path)], capsys)
+    assert f"{path}: station.weight_moment = " in err
+    assert "expected 'as_placed' or 'every_pose'" in err, err
+
+
 def test_check_scenario_initialises_the_plant(tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
                                               capsys: pytest.CaptureFixture[str]) -> None:
     """Opening the FMUs cannot show a model that raises on initialisation (a stale compiled
