@@ -26,11 +26,14 @@ them and returns their records. Tasks run on a ``Backend``:
 Output in ``DIR``: ``results.parquet`` and ``results.csv`` (one row per episode, columns in
 ``RESULT_COLUMNS``; ``shaft_travel_mm`` is the length of the shaft's path in the episode,
 ``travel_limited_moves`` the moves whose setpoint was scaled back onto the stage's travel
-circle ``episode.shaft_travel_max_mm``), ``trajectories.parquet`` (true pose per step,
-``TRAJECTORY_COLUMNS``, step 0 = initial pose) and ``evaluation.json`` (what was
-evaluated). Each finished task is written atomically to ``DIR/parts/`` as it arrives; a
-rerun with the same ``DIR`` skips the tasks whose part exists (resume), so an interrupted
-run loses only tasks in flight.
+circle ``episode.shaft_travel_max_mm``, ``peak_shaft_set_mm`` the setpoint's largest distance
+from the engagement position, i.e. the stage travel the episode used,
+``estimator_restarts`` how often the station's filter started again from a frame,
+``weight_moment`` the scenario's ``station.weight_moment``), ``trajectories.parquet``
+(true pose per step, ``TRAJECTORY_COLUMNS``, step 0 = initial pose) and
+``evaluation.json`` (what was evaluated). Each finished task is written atomically to
+``DIR/parts/`` as it arrives; a rerun with the same ``DIR`` skips the tasks whose part exists
+(resume), so an interrupted run loses only tasks in flight.
 A ``DIR`` whose seed or plant differs, or whose policy of the same name or scenario file
 of the same name has changed, is an error, and so are two scenarios of one ``name`` (the
 summary and the report group by it).
@@ -86,8 +89,9 @@ RESULT_COLUMNS: tuple[str, ...] = (
     "success", "steps", "time_to_seat_s", "accepted", "false_accept",
     *(f"final_{n}" for n in POSE_NAMES), "final_tilt_max_deg", "final_offset_radial_mm",
     *(f"final_meas_{n}" for n in POSE_NAMES), *(f"final_est_{n}" for n in POSE_NAMES),
-    "peak_wall_force_n", "jam", "shaft_travel_mm", "travel_limited_moves", "failure",
-    "episode_return", "tilt_tol_deg", "offset_tol_mm", "plant",
+    "peak_wall_force_n", "jam", "shaft_travel_mm", "travel_limited_moves", "peak_shaft_set_mm",
+    "estimator_restarts", "failure", "episode_return", "tilt_tol_deg", "offset_tol_mm",
+    "weight_moment", "plant",
 )
 TRAJECTORY_COLUMNS: tuple[str, ...] = ("episode_id", "scenario", "episode", "step", *POSE_NAMES)
 MANIFEST = "evaluation.json"
@@ -224,6 +228,7 @@ def run_episode(env: Any, policy: Policy, scenario: Scenario, task: EvalTask, ep
     initial = info["pose"]
     poses = [initial]
     peak, travel, total, limited = float(info["wall_force_n"]), 0.0, 0.0, 0
+    reach = 0.0  # the setpoint's largest distance from the engagement position
     shaft = np.asarray(info["shaft_mm"], dtype=float)
     steps, done = 0, False
     while not done:  # the env ends every episode (success, failure, max_steps, a fault)
@@ -235,6 +240,7 @@ def run_episode(env: Any, policy: Policy, scenario: Scenario, task: EvalTask, ep
         travel += float(np.hypot(*(new_shaft - shaft)))
         shaft = new_shaft
         limited += bool(info.get("travel_limited", False))
+        reach = max(reach, math.hypot(*info.get("shaft_set_mm", (0.0, 0.0))))
     success = bool(info["success"])
     failure = None if success else (info["failure"] or "time_limit")
     mode = "" if task.acceptance == "scenario" else f"@{task.acceptance}"
@@ -251,9 +257,11 @@ def run_episode(env: Any, policy: Policy, scenario: Scenario, task: EvalTask, ep
         **_pose_dict("final_", info["pose"]), **_pose_summary("final_", info["pose"]),
         **_pose_dict("final_meas_", info["frame"]), **_pose_dict("final_est_", info["estimate"]),
         "peak_wall_force_n": peak, "jam": failure == "jam", "shaft_travel_mm": travel,
-        "travel_limited_moves": limited, "failure": failure, "episode_return": total,
-        "tilt_tol_deg": scenario.episode.tilt_tol_deg,
-        "offset_tol_mm": scenario.episode.offset_tol_mm, "plant": task.plant,
+        "travel_limited_moves": limited, "peak_shaft_set_mm": reach,
+        "estimator_restarts": int(info.get("estimator_restarts", 0)), "failure": failure,
+        "episode_return": total, "tilt_tol_deg": scenario.episode.tilt_tol_deg,
+        "offset_tol_mm": scenario.episode.offset_tol_mm,
+        "weight_moment": scenario.station.weight_moment, "plant": task.plant,
     }
     values = np.asarray(poses, dtype=np.float32)
     trajectory = pd.DataFrame({"episode_id": episode_id, "scenario": scenario.name,
@@ -645,24 +653,28 @@ def evaluate(cfg: EvalConfig, backend: Backend, progress: bool = True) -> EvalRu
 
 
 def summary_table(results: pd.DataFrame) -> str:
-    """Success rate, mean moves, jams, false accepts and the episodes whose stage reached its
-    travel limit, per policy, acceptance rule and scenario, as printed at the end."""
+    """Success rate, mean moves, jams, false accepts, the episodes whose stage reached its
+    travel limit and the most stage travel an episode used, per policy, acceptance rule and
+    scenario, as printed at the end."""
+    if "peak_shaft_set_mm" not in results:  # parts written before the column existed
+        results = results.assign(peak_shaft_set_mm=math.nan)
     grouped = results.groupby(["policy", "acceptance", "scenario"], sort=False).agg(
         episodes=("success", "size"), success=("success", "mean"), steps=("steps", "mean"),
         jams=("jam", "sum"), false=("false_accept", "sum"),
-        limited=("travel_limited_moves", lambda moves: int((moves > 0).sum())))
+        limited=("travel_limited_moves", lambda moves: int((moves > 0).sum())),
+        reach=("peak_shaft_set_mm", "max"))
     keys = list(grouped.index)
     # columns as wide as their longest entry: run labels ("RUN-best") outgrow a fixed width
     wp, wa, ws = (max([len(head), *(len(str(k[i])) for k in keys)])
                   for i, head in enumerate(("policy", "acceptance", "scenario")))
     lines = [f"{'policy':{wp}} {'acceptance':{wa}} {'scenario':{ws}} {'episodes':>8} "
              f"{'success':>8} {'mean moves':>10} {'jams':>5} {'false acc':>9} "
-             f"{'at travel limit':>15}"]
+             f"{'at travel limit':>15} {'max travel mm':>13}"]
     for r in grouped.itertuples():
         policy, acceptance, scenario = r.Index
         lines.append(f"{policy!s:{wp}} {acceptance!s:{wa}} {scenario!s:{ws}} "
                      f"{int(r.episodes):8d} {r.success:8.1%} {r.steps:10.1f} {int(r.jams):5d} "
-                     f"{int(r.false):9d} {int(r.limited):15d}")
+                     f"{int(r.false):9d} {int(r.limited):15d} {r.reach:13.2f}")
     return "\n".join(lines)
 
 

@@ -87,7 +87,8 @@ def outcome(results: pd.DataFrame) -> pd.Series:
 
 def compare(results: pd.DataFrame, by: Sequence[str]) -> pd.DataFrame:
     """Per group: episodes, success rate and its CI, steps, final errors, jam rate, the
-    share of episodes whose stage reached its travel limit."""
+    share of episodes whose stage reached its travel limit and the most travel any episode
+    used."""
     rows = []
     for key, g in results.groupby(list(by), sort=False):
         n, k = len(g), int(g["success"].sum())
@@ -105,6 +106,8 @@ def compare(results: pd.DataFrame, by: Sequence[str]) -> pd.DataFrame:
                      # (results written before the column existed: unknown)
                      "travel_limited_rate": ((g["travel_limited_moves"] > 0).mean()
                                              if "travel_limited_moves" in g else math.nan),
+                     "max_shaft_set_mm": (g["peak_shaft_set_mm"].max()
+                                          if "peak_shaft_set_mm" in g else math.nan),
                      "mean_peak_force_n": g["peak_wall_force_n"].mean()})
     return pd.DataFrame(rows)
 
@@ -452,6 +455,7 @@ TABLE_COLUMNS = (
     ("mean_final_offset_mm", "mean final radial S (mm)", "{:.3f}"),
     ("jam_rate", "jam rate", "{:.1%}"), ("false_accept_rate", "false accepts", "{:.1%}"),
     ("travel_limited_rate", "at the travel limit", "{:.1%}"),
+    ("max_shaft_set_mm", "stage travel used, max (mm)", "{:.2f}"),
     ("mean_peak_force_n", "mean peak wall force (N)", "{:.1f}"),
 )
 

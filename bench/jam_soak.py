@@ -1,7 +1,8 @@
 """Jam soak: random full-scale shaft pushes through the FMU co-simulation, counting how
 episodes end.
 
-    .venv/bin/python bench/jam_soak.py [--episodes 2000] [--out bench/results/jam_soak.json]
+    .venv/bin/python bench/jam_soak.py [--episodes 2000] [--scenario FILE]
+        [--action-type shaft|tree] [--out bench/results/jam_soak.json]
 
 Uniform random ``shaft`` actions over the whole action range (up to the full
 ``max_shaft_move_mm`` per axis and step) on the default scenario push the bolt into the hole
@@ -9,6 +10,10 @@ wall again and again. A hard jam must end the episode as ``jam`` (wall force abo
 ``jam_force_n``), not as a solver give-up (``plant_error``: the bolt FMU's fmi2Discard).
 Writes ``episodes``, ``solver_failures``, ``jams`` and ``env_steps_per_s`` (plus every
 other outcome, the largest wall force and penetration seen, and the failure messages).
+
+``--scenario`` soaks another joint; ``--action-type tree`` plays uniform random tree
+actions instead (path uniform in 0..3, magnitudes uniform in [-1, 1]: rotations by the
+contact-aware joint model, which press the bolt into the wall and onto its bearing).
 """
 
 from __future__ import annotations
@@ -25,6 +30,7 @@ import numpy as np
 
 import twin  # noqa: F401
 from twin.env import BoltPostureEnv
+from twin.scenario import ScenarioError
 
 OUT = Path(__file__).resolve().parent / "results" / "jam_soak.json"
 
@@ -34,10 +40,24 @@ def main() -> None:
     parser.add_argument("--episodes", type=int, default=2000)
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--plant", choices=("fmu", "inprocess"), default="fmu")
+    parser.add_argument("--scenario", type=Path, default=None,
+                        help="scenario file (default: the default scenario)")
+    parser.add_argument("--action-type", choices=("shaft", "tree"), default="shaft")
     parser.add_argument("--out", type=Path, default=OUT)
     args = parser.parse_args()
-    env = BoltPostureEnv(action_type="shaft", plant=args.plant)
+    try:
+        env = BoltPostureEnv(None if args.scenario is None else str(args.scenario),
+                             action_type=args.action_type, plant=args.plant)
+    except ScenarioError as err:
+        parser.exit(2, f"error: {err}\n")
     rng = np.random.default_rng(args.seed)
+
+    def random_action() -> object:
+        if args.action_type == "tree":
+            return {"path": int(rng.integers(4)),
+                    "magnitude": rng.uniform(-1.0, 1.0, 2).astype(np.float32)}
+        return rng.uniform(-1.0, 1.0, 2).astype(np.float32)
+
     outcomes: Counter[str] = Counter()
     errors: list[dict[str, object]] = []
     steps, step_s, max_wall, max_pen = 0, 0.0, 0.0, 0.0
@@ -45,7 +65,7 @@ def main() -> None:
     for episode in range(args.episodes):
         env.reset(seed=args.seed + episode)
         for _ in range(env.max_steps):
-            action = rng.uniform(-1.0, 1.0, 2).astype(np.float32)
+            action = random_action()
             t0 = time.perf_counter()
             _, _, terminated, truncated, info = env.step(action)
             step_s += time.perf_counter() - t0
@@ -67,11 +87,15 @@ def main() -> None:
         "outcomes": dict(outcomes), "max_wall_force_n": max_wall,
         "max_wall_penetration_mm": max_pen,
         "wall_time_s": time.perf_counter() - t_start, "plant": args.plant,
+        "scenario": env.scenario.name, "action_type": args.action_type,
         "failures": errors[:20],
         "machine": {"cpu_count": os.cpu_count(), "python": platform.python_version(),
                     "platform": platform.platform()},
         "command": f"python bench/jam_soak.py --episodes {args.episodes} --seed {args.seed}"
-                   + ("" if args.plant == "fmu" else f" --plant {args.plant}"),
+                   + ("" if args.plant == "fmu" else f" --plant {args.plant}")
+                   + ("" if args.scenario is None else f" --scenario {args.scenario}")
+                   + ("" if args.action_type == "shaft" else " --action-type tree")
+                   + ("" if args.out == OUT else f" --out {args.out}"),
     }
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps(result, indent=2) + "\n")

@@ -5,10 +5,11 @@ scenario field), the same episodes for every value.
     .venv/bin/python bench/station.py --field episode.shaft_travel_max_mm --values 3 3.5 4 6
         [--scenario scenarios/heldout/m24_coarse_normal.yaml] [--episodes 200]
         [--policy rule geometric [RUN_DIR ...]] [--acceptance scenario|true_state|measured|both]
-        [--out bench/results/station_shaft_travel_max_mm.json]
+        [--set SECTION.NAME=VALUE ...] [--out bench/results/station_shaft_travel_max_mm.json]
 
 Each value is a copy of the scenario with ``--field`` set (written to ``build/station/``,
-renamed ``NAME-FIELD-VALUE``, a pose table named by its absolute path) played by ``bolttwin
+renamed ``NAME-FIELD-VALUE``, a pose table named by its absolute path; ``--set`` fields fixed
+in every copy, e.g. ``--set station.weight_moment=every_pose``) played by ``bolttwin
 evaluate`` (seeds 0..N-1, resumable in ``runs/bench-station/``, one folder per copy,
 episode count and plant).
 
@@ -22,14 +23,16 @@ by sqrt(k) (``sensing.frames_averaged``), at k times the camera time per move.
 
 Writes ``--out``::
 
-    {"scenario", "file", "field", "episodes", "policies", "acceptances",
+    {"scenario", "file", "field", "set", "episodes", "policies", "acceptances",
      "values": {VALUE: {POLICY[@ACCEPTANCE]: {"success_rate", "mean_moves", "mean_frames",
                         "jam_rate", "false_accept_rate", "limited_episode_rate",
-                        "failures_limited", "episodes"}}}, "command"}
+                        "failures_limited", "travel_used_p95_mm", "travel_used_max_mm",
+                        "episodes"}}}, "command"}
 
 ``limited_episode_rate``: share of the episodes with at least one setpoint scaled back onto
 the travel circle; ``failures_limited``: share of the failed episodes with one (null: none
-failed).
+failed); ``travel_used_*``: the 95th percentile and the largest of the episodes' stage travel
+used (``peak_shaft_set_mm``: the setpoint's largest distance from the engagement position).
 """
 
 from __future__ import annotations
@@ -63,18 +66,32 @@ class StationError(ValueError):
     """A ``--field``/``--values`` this bench cannot set; the message says why."""
 
 
-def station_copy(source: Path, field: str, value: Any, folder: Path) -> Path:
-    """The scenario ``source`` with ``field`` (``section.name``) set to ``value``, as a
-    file in ``folder`` (its name: the source's stem and a digest of its path, the field,
-    the value made safe for a file name)."""
-    data = yaml.safe_load(source.read_text(encoding="utf-8")) or {}
+def _tag(name: str, value: Any) -> str:
+    return f"{name}-{re.sub(r'[^A-Za-z0-9_.+-]+', '_', str(value))}"
+
+
+def _put(data: dict[str, Any], field: str, value: Any, source: Path, option: str) -> None:
     section, name = field.split(".")
     if not isinstance(data.get(section, {}), dict):
-        raise StationError(f"--field {field}: {section} is not a section of {source} (a "
+        raise StationError(f"{option} {field}: {section} is not a section of {source} (a "
                            f"{type(data[section]).__name__}); expected SECTION.NAME, e.g. "
                            "episode.shaft_travel_max_mm")
     data.setdefault(section, {})[name] = value
-    tag = f"{name}-{re.sub(r'[^A-Za-z0-9_.+-]+', '_', str(value))}"
+
+
+def station_copy(source: Path, field: str, value: Any, folder: Path,
+                 fixed: dict[str, Any] | None = None) -> Path:
+    """The scenario ``source`` with ``field`` (``section.name``) set to ``value`` and every
+    ``fixed`` field to its value, as a file in ``folder`` (its name: the source's stem and a
+    digest of its path, the fixed fields, the field, the value made safe for a file
+    name)."""
+    data = yaml.safe_load(source.read_text(encoding="utf-8")) or {}
+    tags = []
+    for key, fixed_value in (fixed or {}).items():
+        _put(data, key, fixed_value, source, "--set")
+        tags.append(_tag(key.split(".")[1], fixed_value))
+    _put(data, field, value, source, "--field")
+    tag = "-".join([*tags, _tag(field.split(".")[1], value)])
     data["name"] = f"{data.get('name', source.stem)}-{tag}"
     for sec, key in RELATIVE_PATHS:  # the copy lives elsewhere: its files by absolute path
         value_ = (data.get(sec) or {}).get(key) if isinstance(data.get(sec), dict) else None
@@ -110,6 +127,8 @@ def summarise(results: pd.DataFrame, frames: int) -> dict[str, dict[str, float |
             "false_accept_rate": float(g["false_accept"].mean()),
             "limited_episode_rate": float(limited.mean()),
             "failures_limited": float(limited[failed].mean()) if failed.any() else None,
+            "travel_used_p95_mm": float(g["peak_shaft_set_mm"].quantile(0.95)),
+            "travel_used_max_mm": float(g["peak_shaft_set_mm"].max()),
             "episodes": len(g)}
     return out
 
@@ -128,6 +147,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser.add_argument("--acceptance", choices=["scenario", "true_state", "measured", "both"],
                         default="scenario")
     parser.add_argument("--plant", choices=["fmu", "inprocess"], default="fmu")
+    parser.add_argument("--set", nargs="+", default=[], metavar="SECTION.NAME=VALUE",
+                        help="fields fixed in every copy, e.g. station.weight_moment=every_pose")
     parser.add_argument("--out", type=Path, default=None,
                         help="default: bench/results/station_NAME.json")
     parser.add_argument("--no-progress", action="store_true")
@@ -135,6 +156,13 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     if args.field.count(".") != 1 or not all(args.field.split(".")):
         parser.error(f"--field {args.field}: expected SECTION.NAME, e.g. "
                      "episode.shaft_travel_max_mm")
+    args.fixed = {}
+    for item in args.set:
+        key, sep, text = item.partition("=")
+        if not sep or key.count(".") != 1 or not all(key.split(".")) or key == args.field:
+            parser.error(f"--set {item}: expected SECTION.NAME=VALUE of a field other than "
+                         "--field, e.g. station.weight_moment=every_pose")
+        args.fixed[key] = yaml.safe_load(text)
     if not args.scenario.is_file():
         parser.error(f"--scenario {args.scenario}: no such file; expected a scenario .yaml")
     if args.episodes < 1:
@@ -154,7 +182,8 @@ def copies(args: argparse.Namespace) -> dict[str, tuple[Path, int]]:
     out: dict[str, tuple[Path, int]] = {}
     made: list[Path] = []
     for text in args.values:
-        path = station_copy(args.scenario, args.field, yaml.safe_load(text), BUILD)
+        path = station_copy(args.scenario, args.field, yaml.safe_load(text), BUILD,
+                            args.fixed)
         made.append(path)
         try:  # an unknown field, a bad value, an FMU or mapping file that does not load
             scenario = load_scenario(str(path))
@@ -163,7 +192,8 @@ def copies(args: argparse.Namespace) -> dict[str, tuple[Path, int]]:
         except ScenarioError as err:
             for copy in made:
                 copy.unlink(missing_ok=True)
-            raise StationError(f"--field {args.field} --values {text} (a copy of "
+            fixed = "".join(f" --set {item}" for item in args.set)
+            raise StationError(f"--field {args.field} --values {text}{fixed} (a copy of "
                                f"{args.scenario}): {str(err).removeprefix(f'{path}: ')}"
                                ) from None
         out[text] = path, scenario.sensing.frames_averaged
@@ -197,7 +227,8 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     argv_used = sys.argv[1:] if argv is None else argv
     result = {"scenario": name, "file": os.path.relpath(args.scenario, ROOT),
-              "field": args.field, "episodes": args.episodes, "policies": list(args.policy),
+              "field": args.field, "set": args.fixed, "episodes": args.episodes,
+              "policies": list(args.policy),
               "acceptances": acceptances, "values": by_value,
               "command": "python bench/station.py " + " ".join(
                   a for a in argv_used if a != "--no-progress")}

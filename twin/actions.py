@@ -24,6 +24,9 @@ What a rotation or translation means is the scenario's ``episode.rotation_model`
   the tilt change and pivots about the hole edge; a translation moves the bolt as far as it
   can go without touching the wall (so it does not tilt it). The move is then scaled down
   as a whole to ``max_shaft_move_mm`` (one straight segment of the planned move).
+  Where a ``tree`` rotation's move would take the setpoint off the stage's travel circle,
+  the env can plan it within the travel instead (``episode.plan_within_travel``,
+  ``twin.travel``; ``asked_tilt_change`` gives the tilt the action asks for).
 * ``lever``: the earlier reading, a rotation by ``dtheta`` is the lever move
   ``L tan(dtheta)`` of its own axis, a translation the raw move; clipped per axis.
 
@@ -107,6 +110,17 @@ def shaft_move(action: Any, action_type: str, estimate: Pose, context: JointCont
     return limit_move(move, s, uniform=rotation_model == "contact")
 
 
+def asked_tilt_change(action: Any, context: JointContext) -> tuple[float, float] | None:
+    """The tilt change (d theta_xz, d theta_yz; deg) a ``tree`` action's rotation leaves ask
+    for (0 on an axis that translates); None when neither root rotates."""
+    leaves = TREE_ACTIONS[int(action["path"])]
+    rot_x, rot_y = leaves[0] == "M_y", leaves[1] == "M_x"
+    if not (rot_x or rot_y):
+        return None
+    m = _vector(action["magnitude"], 2, "tree magnitude") * context.max_tilt_step_deg
+    return (float(m[0]) if rot_x else 0.0, float(m[1]) if rot_y else 0.0)
+
+
 def limit_move(move: np.ndarray, max_move_mm: float, uniform: bool) -> np.ndarray:
     """``move`` within ``max_move_mm`` per axis: scaled as a whole or clipped per axis."""
     move = np.asarray(move, dtype=float)
@@ -156,4 +170,4 @@ def _flat_move(a_x: float, a_y: float, m_x: float, m_y: float, t_x: float, t_y: 
 
 __all__ = ["ACTION_TYPES", "FLAT_NAMES", "ROTATE", "ROTATION_MODELS", "TRANSLATE",
            "TREE_ACTIONS", "TREE_PATHS", "ActionType", "RotationModel", "action_space",
-           "limit_move", "shaft_move", "tree_action_index"]
+           "asked_tilt_change", "limit_move", "shaft_move", "tree_action_index"]

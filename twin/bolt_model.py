@@ -431,6 +431,12 @@ RETRY_REFINEMENTS = (1, 8, 64)
 #: the wall), not a contact state: 0.1 mm of wall overlap carries 2 kN, several times what
 #: the socket can push (shaft travel x socket stiffness, 600 N in the default station).
 IMPLAUSIBLE_PENETRATION_M = 1e-4
+#: The same for a bearing point, in force: 0.1 mm into the steel bearing face (10 kN/mm per
+#: point) carries 1 kN. A washer or gasket in series is softer (the M16 gasket joint: 0.24
+#: kN/mm per point), and there 0.1 mm of compression is 24 N, a real contact state, so a
+#: bearing point is implausible only past the depth that carries this force (never less
+#: than ``IMPLAUSIBLE_PENETRATION_M``).
+IMPLAUSIBLE_BEARING_FORCE_N = 1000.0
 
 #: Parameters the BoltExudyn FMU exposes besides the geometry (the rest are numerics).
 FMU_PHYSICS_PARAMS = ("friction_wall", "friction_bearing", "socket_stiffness_n_per_mm",
@@ -785,9 +791,13 @@ class BoltModel:
             it.maxStepSize = it.currentStepSize = step
         if not solver.SolveSteps(self._mbs, self._settings):
             return str(solver.GetErrorString())
-        deepest = max(self._deepest_penetration(self._mbs.systemData.GetODE2Coordinates()))
-        if not deepest < IMPLAUSIBLE_PENETRATION_M:  # NaN included
-            return f"Newton ended in an implausible state ({deepest / MM:.3g} mm penetration)"
+        wall, bearing = self._deepest_penetration(self._mbs.systemData.GetODE2Coordinates())
+        limit_wall = IMPLAUSIBLE_PENETRATION_M
+        limit_bearing = max(limit_wall, IMPLAUSIBLE_BEARING_FORCE_N / self.contact.k_bearing)
+        if not (wall < limit_wall and bearing < limit_bearing):  # NaN included
+            where, deepest = ("wall", wall) if not wall < limit_wall else ("bearing", bearing)
+            return (f"Newton ended in an implausible state ({deepest / MM:.3g} mm {where} "
+                    "penetration)")
         return ""
 
     def _step_start(self) -> tuple[tuple[float, float], Any]:

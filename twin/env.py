@@ -25,7 +25,10 @@ spaces and what each action asks of the shaft under the scenario's ``rotation_mo
 (``contact``: the contact-aware joint model on the station's estimate; ``lever``: the
 earlier lever-only reading). Setpoints are scaled back onto the circle of
 ``shaft_travel_max_mm`` round the engagement position (the stage's travel);
-``info["travel_limited"]`` says when a step's setpoint was. With ``controller`` (a
+``info["travel_limited"]`` says when a step's setpoint was (``info["shaft_set_mm"]`` is the
+setpoint; ``info["estimator_restarts"]`` counts the episode's filter restarts); with
+``episode.plan_within_travel`` a tree rotation whose move would leave the circle takes the
+first move of a path the joint model finds within it (``twin.travel``). With ``controller`` (a
 controller FMU or mapping file, ``fmu`` plant) the action is ignored: the controller FMU in
 the co-simulation gets each newest vision frame and sets the shaft setpoint itself
 (``twin.plant.FmuPlant.step_controlled``).
@@ -76,7 +79,7 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from twin.actions import ACTION_TYPES, ActionType, action_space, shaft_move
+from twin.actions import ACTION_TYPES, ActionType, action_space, asked_tilt_change, shaft_move
 from twin.bolt_model import BoltModelError, BoltModelParams, BoltPose
 from twin.estimator import PoseEstimator
 from twin.fmu import FMUError
@@ -85,6 +88,7 @@ from twin.observation import OBS_BOUND, JointContext, ObservationLayout
 from twin.plant import FmuPlant, InProcessPlant, Plant, PlantOutputs
 from twin.rewards import Normalisation, RewardFn, get_reward
 from twin.scenario import Scenario, load_default_scenario, load_scenario
+from twin.travel import plan_rotation
 
 log = logging.getLogger(__name__)
 PlantKind = Literal["fmu", "inprocess"]
@@ -215,9 +219,24 @@ class BoltPostureEnv(gym.Env[np.ndarray, Any]):
     # ----------------------------------------------------------------- actions
     def shaft_move_mm(self, action: Any) -> np.ndarray:
         """Shaft displacement (dx, dy) in mm that ``action`` asks for now (before the
-        setpoint's travel limit)."""
-        return shaft_move(action, self.action_type, self.estimator.pose, self.context,
-                          self.scenario.episode.rotation_model)
+        setpoint's travel limit; with ``episode.plan_within_travel`` a tree rotation whose
+        move would leave the travel circle is planned within it, ``twin.travel``)."""
+        ep = self.scenario.episode
+        move = shaft_move(action, self.action_type, self.estimator.pose, self.context,
+                          ep.rotation_model)
+        if not (ep.plan_within_travel and self.action_type == "tree"
+                and ep.rotation_model == "contact"):
+            return move
+        x, y = float(self._setpoint[0] + move[0]), float(self._setpoint[1] + move[1])
+        change = asked_tilt_change(action, self.context)
+        if change is None or math.hypot(x, y) <= ep.shaft_travel_max_mm:
+            return move
+        pose = self.estimator.pose
+        planned = plan_rotation(
+            self.context.kinematics(), pose, (pose[0] + change[0], pose[1] + change[1]),
+            (float(self._setpoint[0]), float(self._setpoint[1])), ep.shaft_travel_max_mm,
+            self.context.max_move_mm, (float(move[0]), float(move[1])))
+        return np.array(planned)
 
     # ----------------------------------------------------------------- gym API
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None
@@ -379,6 +398,7 @@ class BoltPostureEnv(gym.Env[np.ndarray, Any]):
             "frame": tuple(self._frames[0]) if self._frames else None,
             "estimate": tuple(self.estimator.pose),
             "estimate_sd": tuple(self.estimator.sigma.tolist()),
+            "estimator_restarts": self.estimator.restarts,
             "shaft_set_mm": tuple(float(v) for v in self._setpoint),
             "travel_limited": self._travel_limited,
             "move_mm": self._moves[0] if self._moves else (0.0, 0.0),

@@ -420,6 +420,10 @@ class EpisodeConfig(_Section):
     shaft_travel_max_mm: float = Field(3.0, gt=0)
     """The stage's travel: setpoints are scaled back onto this distance from the engagement
     position."""
+    plan_within_travel: bool = False
+    """Where a tree rotation's contact-aware move would leave the travel circle, take the
+    first move of a path the joint model finds within it instead (``twin.travel``; only
+    with ``rotation_model: contact``)."""
     jam_force_n: float = Field(60.0, gt=0)
     """Hole-wall contact force above which the bolt counts as jammed (failure)."""
     step_time_s: float = Field(0.05, gt=0)
@@ -619,6 +623,7 @@ class Scenario(_Section):
             + (f", {sn.dropout_probability:g} frames lost" if sn.dropout_probability else ""),
             f"  stage: moves up to {e.max_shaft_move_mm:g} mm per step and axis, travel "
             f"{e.shaft_travel_max_mm:g} mm round the engagement position"
+            + ("; rotations planned within the travel" if e.plan_within_travel else "")
             + ("; the socket carries the weight's moment at every pose"
                if self.station.weight_moment == "every_pose" else ""),
             f"  plant: servo {self.plant.servo_fmu}, bolt {self.plant.bolt_fmu}",

@@ -46,8 +46,9 @@ REQUIRED_COLUMNS = [
     "final_meas_theta_yz_deg", "final_meas_s_x_mm", "final_meas_s_y_mm",
     "final_est_theta_xz_deg", "final_est_theta_yz_deg", "final_est_s_x_mm", "final_est_s_y_mm",
     "acceptance", "accepted", "false_accept",
-    "peak_wall_force_n", "jam", "shaft_travel_mm", "travel_limited_moves", "failure",
-    "tilt_tol_deg", "offset_tol_mm",
+    "peak_wall_force_n", "jam", "shaft_travel_mm", "travel_limited_moves",
+    "peak_shaft_set_mm", "estimator_restarts", "failure", "tilt_tol_deg", "offset_tol_mm",
+    "weight_moment",
 ]
 POSE = ["theta_xz_deg", "theta_yz_deg", "s_x_mm", "s_y_mm"]
 
@@ -111,6 +112,9 @@ def test_result_values_are_consistent(results: pd.DataFrame) -> None:
     # step); moves counted at the limit are at most the episode's moves.
     assert (results["travel_limited_moves"] >= 0).all()
     assert (results["travel_limited_moves"] <= results["steps"]).all()
+    assert ((results["peak_shaft_set_mm"] > 0) & (results["peak_shaft_set_mm"] <= 3.0)).all()
+    assert (results["estimator_restarts"] == 0).all()  # no filter restart on this joint
+    assert (results["weight_moment"] == "as_placed").all()
     # The random policy drives the bolt into the wall: jams show a peak above the limit.
     jams = results[results["jam"]]
     assert len(jams) > 0 and (jams["peak_wall_force_n"] > 60.0).all()
@@ -159,42 +163,49 @@ def test_summary_columns_fit_long_policy_labels() -> None:
     figures still start under their headers, and the numbers are the group's."""
     rows = [{"policy": policy, "acceptance": "true_state", "scenario": "default",
              "success": success, "steps": steps, "jam": False, "false_accept": False,
-             "travel_limited_moves": limited}
-            for policy, success, steps, limited in [
-                ("rule", True, 4, 0), ("rule", False, 40, 2),
-                ("library-mappo-s0-long-name-best", True, 3, 0)]]
+             "travel_limited_moves": limited, "peak_shaft_set_mm": reach}
+            for policy, success, steps, limited, reach in [
+                ("rule", True, 4, 0, 1.25), ("rule", False, 40, 2, 3.0),
+                ("library-mappo-s0-long-name-best", True, 3, 0, 0.5)]]
     lines = summary_table(pd.DataFrame(rows)).splitlines()
     assert len(lines) == 3
     column = lines[0].index("success") + len("success")  # right-aligned under it
     assert lines[1][column - len("50.0%"):column] == "50.0%"
     assert lines[2][column - len("100.0%"):column] == "100.0%"
-    assert lines[1].split()[-1] == "1" and lines[2].split()[-1] == "0"  # at travel limit
+    assert lines[1].split()[-2:] == ["1", "3.00"]  # at the travel limit, the most travel
+    assert lines[2].split()[-2:] == ["0", "0.50"]
     assert lines[2].startswith("library-mappo-s0-long-name-best ")
 
 
 def test_moves_at_the_travel_limit_are_counted(tmp_path: Path) -> None:
     # The same episodes with the stage's travel cut to 0.4 mm and with the shipped 3 mm.
-    counts = {}
+    counts, reach = {}, {}
     for travel in (0.4, 3.0):
         scenario = tmp_path / f"travel_{travel}.yaml"
         scenario.write_text(f"name: travel\nepisode:\n  shaft_travel_max_mm: {travel}\n")
         run = evaluate(EvalConfig(["rule"], [str(scenario)], 2, tmp_path / f"out{travel}",
                                   plant="inprocess", seed=3), InlineBackend(), progress=False)
         counts[travel] = run.results["travel_limited_moves"].tolist()
-    # Replayed by hand: the env's own flag, step by step.
+        reach[travel] = run.results["peak_shaft_set_mm"].to_numpy()
+    # Replayed by hand: the env's own flag, step by step, and the setpoint's distance.
     env = BoltPostureEnv(str(tmp_path / "travel_0.4.yaml"), plant="inprocess")
-    by_hand = []
+    by_hand, largest = [], []
     for seed in (3, 4):
         obs, _ = env.reset(seed=seed)
-        limited, done = 0, False
+        limited, done, far = 0, False, 0.0
         while not done:
             obs, _, terminated, truncated, info = env.step(
                 rule_action(env.layout.best_estimate(obs), env.context))
             limited, done = limited + info["travel_limited"], terminated or truncated
+            far = max(far, float(np.hypot(*info["shaft_set_mm"])))
         by_hand.append(limited)
+        largest.append(far)
     env.close()
     assert counts[0.4] == by_hand and sum(by_hand) > 0
     assert counts[3.0] == [0, 0]
+    np.testing.assert_allclose(reach[0.4], largest)
+    # A setpoint scaled back lies on the travel circle; the 3 mm stage needed more than 0.4.
+    assert reach[0.4].max() == pytest.approx(0.4) and (reach[3.0] > 0.4).any()
 
 
 def test_trajectories_hold_every_step(evaluated: Path, results: pd.DataFrame) -> None:

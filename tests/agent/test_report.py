@@ -61,12 +61,14 @@ def test_comparison_counts_each_policy(folders: tuple[Path, Path]) -> None:
         assert row["jam_rate"] == pytest.approx(rows["jam"].mean())
         assert row["travel_limited_rate"] == pytest.approx(
             (rows["travel_limited_moves"] > 0).mean())
+        assert row["max_shaft_set_mm"] == pytest.approx(rows["peak_shaft_set_mm"].max())
         assert row["mean_steps"] == pytest.approx(rows["steps"].mean())
         assert row["mean_final_offset_mm"] == pytest.approx(rows["final_offset_radial_mm"].mean())
         assert row["ci_low"] <= row["success_rate"] <= row["ci_high"]
     # Results written before the column existed: the share is unknown, not zero.
-    old = compare(data.results.drop(columns="travel_limited_moves"), ["label"])
-    assert old["travel_limited_rate"].isna().all()
+    old = compare(data.results.drop(columns=["travel_limited_moves", "peak_shaft_set_mm"]),
+                  ["label"])
+    assert old["travel_limited_rate"].isna().all() and old["max_shaft_set_mm"].isna().all()
 
 
 def test_report_is_one_self_contained_html_with_its_pngs(folders: tuple[Path, Path],

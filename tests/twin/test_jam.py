@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 from test_bolt_model import STANDARD_MOVE, TILTED
@@ -10,6 +12,8 @@ import twin.bolt_model as bolt_model
 from twin.bolt_model import BoltModel, BoltModelError, BoltPose, default_params
 from twin.env import BoltPostureEnv
 from twin.geometry import JointGeometry
+from twin.plant import model_params
+from twin.scenario import load_scenario
 
 GEO = JointGeometry.iso()
 H = 0.01
@@ -101,3 +105,47 @@ def test_full_scale_pushes_end_as_jams(plant: str, fmu_dir) -> None:  # type: ig
     env.close()
     assert "plant_error" not in outcomes
     assert outcomes.count("jam") >= 8
+
+
+GASKET = Path(__file__).resolve().parents[2] / "scenarios" / "m16_coarse_gasket.yaml"
+
+
+def random_tree_failures(seeds: range) -> tuple[list[str | None], float]:
+    """Uniform random tree actions on the M16 gasket joint (in-process): each episode's
+    failure and the deepest bearing compression seen (mm)."""
+    env = BoltPostureEnv(load_scenario(str(GASKET)), plant="inprocess")
+    failures, deepest = [], 0.0
+    for seed in seeds:
+        rng = np.random.default_rng(seed)
+        env.reset(seed=seed)
+        for _ in range(env.max_steps):
+            action = {"path": int(rng.integers(4)),
+                      "magnitude": rng.uniform(-1.0, 1.0, 2).astype(np.float32)}
+            _, _, terminated, truncated, info = env.step(action)
+            if not info["failure"]:
+                bolt = env.plant.bolt  # type: ignore[attr-defined]
+                deepest = max(deepest, bolt.bearing_penetration_mm())
+            if terminated or truncated:
+                break
+        failures.append(info["failure"])
+    env.close()
+    return failures, deepest
+
+
+def test_the_implausible_depth_of_a_bearing_point_follows_its_stiffness() -> None:
+    steel = BoltModel(default_params())
+    assert bolt_model.IMPLAUSIBLE_BEARING_FORCE_N / steel.contact.k_bearing == pytest.approx(
+        bolt_model.IMPLAUSIBLE_PENETRATION_M, rel=1e-12)  # 0.1 mm, as for the wall
+    soft = BoltModel(model_params(load_scenario(str(GASKET))))
+    assert bolt_model.IMPLAUSIBLE_BEARING_FORCE_N / soft.contact.k_bearing > 2e-3  # > 2 mm
+
+
+def test_a_compressed_gasket_is_a_contact_state_not_a_solver_failure(
+        monkeypatch: pytest.MonkeyPatch) -> None:
+    """Random tree actions on the M16 gasket joint press the soft gasket by more than
+    0.1 mm (24 N a bearing point): the episodes end by the task's rules. With the depth
+    limit the wall has (0.1 mm, 2 kN there) the same episodes ended as plant errors."""
+    failures, deepest = random_tree_failures(range(4))
+    assert "plant_error" not in failures and deepest > 0.1
+    monkeypatch.setattr(bolt_model, "IMPLAUSIBLE_BEARING_FORCE_N", 0.0)
+    assert "plant_error" in random_tree_failures(range(4))[0]

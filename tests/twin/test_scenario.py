@@ -79,7 +79,8 @@ def test_default_file_equals_model_defaults() -> None:
 #: it was: its SHA-256 names the default scenario's episodes in evaluation folders, so an
 #: edit would refuse to resume every earlier evaluation of it. Such a field keeps the
 #: earlier behaviour at its default and is documented in scenarios/README.md.
-ADDED_AFTER_DEFAULT_FILE = {("sensing", "frames_averaged"), ("station", "weight_moment")}
+ADDED_AFTER_DEFAULT_FILE = {("sensing", "frames_averaged"), ("station", "weight_moment"),
+                            ("episode", "plan_within_travel")}
 #: The file's SHA-256 (frozen).
 DEFAULT_FILE_SHA256 = "f2e356da7100add9df95f71801b67267bd568bcf1b3628fb22d2bfcd706742db"
 
@@ -375,3 +376,13 @@ def test_summary_says_when_the_weight_moment_is_carried_at_every_pose() -> None:
         update={"weight_moment": "every_pose"})})
     assert "weight's moment at every pose" in every.summary()
     assert "weight" not in scn.summary()
+
+
+def test_summary_says_when_rotations_are_planned_within_the_travel(tmp_path: Path) -> None:
+    scn = load_default_scenario()
+    on = scn.model_copy(update={"episode": scn.episode.model_copy(
+        update={"plan_within_travel": True})})
+    assert "rotations planned within the travel" in on.summary()
+    assert "planned" not in scn.summary()
+    message = _error(tmp_path, _with("episode", plan_within_travel="sometimes"))
+    assert "episode.plan_within_travel = 'sometimes'" in message and "bool" in message
