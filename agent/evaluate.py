@@ -27,7 +27,8 @@ Output in ``DIR``: ``results.parquet`` and ``results.csv`` (one row per episode,
 ``RESULT_COLUMNS``; ``shaft_travel_mm`` is the length of the shaft's path in the episode,
 ``travel_limited_moves`` the moves whose setpoint was scaled back onto the stage's travel
 circle ``episode.shaft_travel_max_mm``, ``peak_shaft_set_mm`` the setpoint's largest distance
-from the engagement position, i.e. the stage travel the episode used,
+from the engagement position, i.e. the stage travel the episode used (of
+``shaft_travel_max_mm``),
 ``estimator_restarts`` how often the station's filter started again from a frame,
 ``weight_moment`` the scenario's ``station.weight_moment``), ``trajectories.parquet``
 (true pose per step, ``TRAJECTORY_COLUMNS``, step 0 = initial pose) and
@@ -90,8 +91,8 @@ RESULT_COLUMNS: tuple[str, ...] = (
     *(f"final_{n}" for n in POSE_NAMES), "final_tilt_max_deg", "final_offset_radial_mm",
     *(f"final_meas_{n}" for n in POSE_NAMES), *(f"final_est_{n}" for n in POSE_NAMES),
     "peak_wall_force_n", "jam", "shaft_travel_mm", "travel_limited_moves", "peak_shaft_set_mm",
-    "estimator_restarts", "failure", "episode_return", "tilt_tol_deg", "offset_tol_mm",
-    "weight_moment", "plant",
+    "shaft_travel_max_mm", "estimator_restarts", "failure", "episode_return", "tilt_tol_deg",
+    "offset_tol_mm", "weight_moment", "plant",
 )
 TRAJECTORY_COLUMNS: tuple[str, ...] = ("episode_id", "scenario", "episode", "step", *POSE_NAMES)
 MANIFEST = "evaluation.json"
@@ -258,6 +259,7 @@ def run_episode(env: Any, policy: Policy, scenario: Scenario, task: EvalTask, ep
         **_pose_dict("final_meas_", info["frame"]), **_pose_dict("final_est_", info["estimate"]),
         "peak_wall_force_n": peak, "jam": failure == "jam", "shaft_travel_mm": travel,
         "travel_limited_moves": limited, "peak_shaft_set_mm": reach,
+        "shaft_travel_max_mm": scenario.episode.shaft_travel_max_mm,
         "estimator_restarts": int(info.get("estimator_restarts", 0)), "failure": failure,
         "episode_return": total, "tilt_tol_deg": scenario.episode.tilt_tol_deg,
         "offset_tol_mm": scenario.episode.offset_tol_mm,

@@ -106,10 +106,21 @@ def compare(results: pd.DataFrame, by: Sequence[str]) -> pd.DataFrame:
                      # (results written before the column existed: unknown)
                      "travel_limited_rate": ((g["travel_limited_moves"] > 0).mean()
                                              if "travel_limited_moves" in g else math.nan),
-                     "max_shaft_set_mm": (g["peak_shaft_set_mm"].max()
-                                          if "peak_shaft_set_mm" in g else math.nan),
+                     **_travel_used(g),
                      "mean_peak_force_n": g["peak_wall_force_n"].mean()})
     return pd.DataFrame(rows)
+
+
+def _travel_used(g: pd.DataFrame) -> dict[str, float]:
+    """The stage travel a group's episodes used (95th percentile, largest; mm) and the
+    group's travel limits (smallest, largest; NaN for results written before the columns
+    existed)."""
+    used = g["peak_shaft_set_mm"] if "peak_shaft_set_mm" in g else pd.Series(dtype=float)
+    limit = g["shaft_travel_max_mm"] if "shaft_travel_max_mm" in g else pd.Series(dtype=float)
+    return {"p95_shaft_set_mm": used.quantile(0.95) if len(used) else math.nan,
+            "max_shaft_set_mm": used.max() if len(used) else math.nan,
+            "travel_min_mm": limit.min() if len(limit) else math.nan,
+            "travel_max_mm": limit.max() if len(limit) else math.nan}
 
 
 # --------------------------------------------------------------------------- inputs
@@ -455,7 +466,7 @@ TABLE_COLUMNS = (
     ("mean_final_offset_mm", "mean final radial S (mm)", "{:.3f}"),
     ("jam_rate", "jam rate", "{:.1%}"), ("false_accept_rate", "false accepts", "{:.1%}"),
     ("travel_limited_rate", "at the travel limit", "{:.1%}"),
-    ("max_shaft_set_mm", "stage travel used, max (mm)", "{:.2f}"),
+    ("travel", "stage travel used: 95th pct / max, of the limit (mm)", "{}"),
     ("mean_peak_force_n", "mean peak wall force (N)", "{:.1f}"),
 )
 
@@ -466,10 +477,20 @@ def _cell(value: Any, fmt: str) -> str:
     return fmt.format(int(value) if fmt == "{:d}" else value)
 
 
+def _travel_cell(row: pd.Series) -> str:
+    """"p95 / max of limit" (a range where the group's scenarios differ), "–" if unknown."""
+    if math.isnan(row.get("max_shaft_set_mm", math.nan)):
+        return "–"
+    lo, hi = row.get("travel_min_mm", math.nan), row.get("travel_max_mm", math.nan)
+    limit = "?" if math.isnan(lo) else f"{lo:.2f}" if lo == hi else f"{lo:.2f}–{hi:.2f}"
+    return f"{row['p95_shaft_set_mm']:.2f} / {row['max_shaft_set_mm']:.2f} of {limit}"
+
+
 def html_table(table: pd.DataFrame, keys: Sequence[tuple[str, str]]) -> str:
     """``compare`` output as an HTML table; ``keys``: (column, heading) text columns."""
     table = table.assign(ci=[f"{lo:.1%} – {hi:.1%}" for lo, hi
                              in zip(table["ci_low"], table["ci_high"], strict=True)])
+    table = table.assign(travel=[_travel_cell(r) for _, r in table.iterrows()])
     head = "".join(f"<th>{html.escape(h)}</th>" for _, h in keys)
     head += "".join(f"<th>{html.escape(h)}</th>" for _, h, _ in TABLE_COLUMNS)
     body = []

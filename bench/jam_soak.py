@@ -1,13 +1,13 @@
-"""Jam soak: random full-scale shaft pushes through the FMU co-simulation, counting how
-episodes end.
+"""Jam soak: random full-scale actions on one joint, counting how the episodes end.
 
     .venv/bin/python bench/jam_soak.py [--episodes 2000] [--scenario FILE]
         [--action-type shaft|tree] [--out bench/results/jam_soak.json]
 
 Uniform random ``shaft`` actions over the whole action range (up to the full
-``max_shaft_move_mm`` per axis and step) on the default scenario push the bolt into the hole
-wall again and again. A hard jam must end the episode as ``jam`` (wall force above
-``jam_force_n``), not as a solver give-up (``plant_error``: the bolt FMU's fmi2Discard).
+``max_shaft_move_mm`` per axis and step) on the default scenario, through the FMU
+co-simulation, push the bolt into the hole wall again and again. A hard jam must end the
+episode as ``jam`` (wall force above ``jam_force_n``), not as a solver give-up
+(``plant_error``: the bolt FMU's fmi2Discard).
 Writes ``episodes``, ``solver_failures``, ``jams`` and ``env_steps_per_s`` (plus every
 other outcome, the largest wall force and penetration seen, and the failure messages).
 
@@ -45,6 +45,8 @@ def main() -> None:
     parser.add_argument("--action-type", choices=("shaft", "tree"), default="shaft")
     parser.add_argument("--out", type=Path, default=OUT)
     args = parser.parse_args()
+    if args.episodes < 1:
+        parser.error(f"--episodes {args.episodes}: expected at least 1")
     try:
         env = BoltPostureEnv(None if args.scenario is None else str(args.scenario),
                              action_type=args.action_type, plant=args.plant)

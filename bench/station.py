@@ -147,7 +147,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser.add_argument("--acceptance", choices=["scenario", "true_state", "measured", "both"],
                         default="scenario")
     parser.add_argument("--plant", choices=["fmu", "inprocess"], default="fmu")
-    parser.add_argument("--set", nargs="+", default=[], metavar="SECTION.NAME=VALUE",
+    parser.add_argument("--set", nargs="+", action="extend", default=[],
+                        metavar="SECTION.NAME=VALUE",
                         help="fields fixed in every copy, e.g. station.weight_moment=every_pose")
     parser.add_argument("--out", type=Path, default=None,
                         help="default: bench/results/station_NAME.json")
@@ -162,6 +163,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         if not sep or key.count(".") != 1 or not all(key.split(".")) or key == args.field:
             parser.error(f"--set {item}: expected SECTION.NAME=VALUE of a field other than "
                          "--field, e.g. station.weight_moment=every_pose")
+        if key in args.fixed:
+            parser.error(f"--set {item}: {key} is set twice; expected each field once")
         args.fixed[key] = yaml.safe_load(text)
     if not args.scenario.is_file():
         parser.error(f"--scenario {args.scenario}: no such file; expected a scenario .yaml")

@@ -435,7 +435,8 @@ IMPLAUSIBLE_PENETRATION_M = 1e-4
 #: point) carries 1 kN. A washer or gasket in series is softer (the M16 gasket joint: 0.24
 #: kN/mm per point), and there 0.1 mm of compression is 24 N, a real contact state, so a
 #: bearing point is implausible only past the depth that carries this force (never less
-#: than ``IMPLAUSIBLE_PENETRATION_M``).
+#: than ``IMPLAUSIBLE_PENETRATION_M``, never more than the washer is thick: deeper, the head
+#: has gone through it).
 IMPLAUSIBLE_BEARING_FORCE_N = 1000.0
 
 #: Parameters the BoltExudyn FMU exposes besides the geometry (the rest are numerics).
@@ -497,6 +498,8 @@ class BoltModel:
         self._placement: BoltPose | None = None
         self._outputs: BoltOutputs | None = None
         self.contact = ContactModel.from_params(params)
+        self._washer_m = params.geometry.washer_thickness_mm * MM if \
+            params.washer_stiffness_n_per_mm > 0 else math.inf
         self._compiled = CompiledContact(self.contact) if params.contact_law == "compiled" \
             else None
 
@@ -792,13 +795,19 @@ class BoltModel:
         if not solver.SolveSteps(self._mbs, self._settings):
             return str(solver.GetErrorString())
         wall, bearing = self._deepest_penetration(self._mbs.systemData.GetODE2Coordinates())
-        limit_wall = IMPLAUSIBLE_PENETRATION_M
-        limit_bearing = max(limit_wall, IMPLAUSIBLE_BEARING_FORCE_N / self.contact.k_bearing)
+        limit_wall, limit_bearing = self.implausible_depths_m()
         if not (wall < limit_wall and bearing < limit_bearing):  # NaN included
             where, deepest = ("wall", wall) if not wall < limit_wall else ("bearing", bearing)
             return (f"Newton ended in an implausible state ({deepest / MM:.3g} mm {where} "
                     "penetration)")
         return ""
+
+    def implausible_depths_m(self) -> tuple[float, float]:
+        """Wall and bearing penetration (m) past which a Newton root counts as spurious:
+        ``IMPLAUSIBLE_PENETRATION_M`` at the wall; at a bearing point the depth that carries
+        ``IMPLAUSIBLE_BEARING_FORCE_N``, at least that, at most the washer's thickness."""
+        bearing = min(IMPLAUSIBLE_BEARING_FORCE_N / self.contact.k_bearing, self._washer_m)
+        return IMPLAUSIBLE_PENETRATION_M, max(IMPLAUSIBLE_PENETRATION_M, bearing)
 
     def _step_start(self) -> tuple[tuple[float, float], Any]:
         """What :meth:`_restart_from` needs to integrate the current step again."""

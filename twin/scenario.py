@@ -422,8 +422,8 @@ class EpisodeConfig(_Section):
     position."""
     plan_within_travel: bool = False
     """Where a tree rotation's contact-aware move would leave the travel circle, take the
-    first move of a path the joint model finds within it instead (``twin.travel``; only
-    with ``rotation_model: contact``)."""
+    first move of a path the joint model finds within it instead (``twin.travel``; needs
+    ``rotation_model: contact``; flat and shaft actions are not planned)."""
     jam_force_n: float = Field(60.0, gt=0)
     """Hole-wall contact force above which the bolt counts as jammed (failure)."""
     step_time_s: float = Field(0.05, gt=0)
@@ -510,6 +510,11 @@ class Scenario(_Section):
                 f"the max tilt of a {geo.bolt_diameter_mm:g} mm shank in a "
                 f"{geo.hole_diameter_mm:g} mm hole through a {geo.plate_thickness_mm:g} mm plate")
         self._possible_offsets(geo)
+        if self.episode.plan_within_travel and self.episode.rotation_model != "contact":
+            raise ScenarioError.for_field(
+                ("episode", "plan_within_travel"), True,
+                f"expected rotation_model: contact to plan with (the "
+                f"{self.episode.rotation_model} model has no joint model); set it false")
         step, comm = self.episode.step_time_s, self.plant.communication_step_s
         ratio = step / comm
         if round(ratio) < 1 or abs(ratio - round(ratio)) > STEP_MULTIPLE_RTOL * ratio:
@@ -623,7 +628,7 @@ class Scenario(_Section):
             + (f", {sn.dropout_probability:g} frames lost" if sn.dropout_probability else ""),
             f"  stage: moves up to {e.max_shaft_move_mm:g} mm per step and axis, travel "
             f"{e.shaft_travel_max_mm:g} mm round the engagement position"
-            + ("; rotations planned within the travel" if e.plan_within_travel else "")
+            + ("; tree rotations planned within the travel" if e.plan_within_travel else "")
             + ("; the socket carries the weight's moment at every pose"
                if self.station.weight_moment == "every_pose" else ""),
             f"  plant: servo {self.plant.servo_fmu}, bolt {self.plant.bolt_fmu}",

@@ -47,7 +47,8 @@ REQUIRED_COLUMNS = [
     "final_est_theta_xz_deg", "final_est_theta_yz_deg", "final_est_s_x_mm", "final_est_s_y_mm",
     "acceptance", "accepted", "false_accept",
     "peak_wall_force_n", "jam", "shaft_travel_mm", "travel_limited_moves",
-    "peak_shaft_set_mm", "estimator_restarts", "failure", "tilt_tol_deg", "offset_tol_mm",
+    "peak_shaft_set_mm", "shaft_travel_max_mm", "estimator_restarts", "failure",
+    "tilt_tol_deg", "offset_tol_mm",
     "weight_moment",
 ]
 POSE = ["theta_xz_deg", "theta_yz_deg", "s_x_mm", "s_y_mm"]

@@ -16,7 +16,15 @@ import pandas as pd
 import pytest
 
 from agent.evaluate import EvalConfig, InlineBackend, evaluate
-from agent.report import PLOTS, compare, load_report_data, main, wilson_interval, write_report
+from agent.report import (
+    PLOTS,
+    _travel_cell,
+    compare,
+    load_report_data,
+    main,
+    wilson_interval,
+    write_report,
+)
 
 REPO = Path(__file__).resolve().parents[2]
 SCENARIOS = [str(REPO / "scenarios" / "default.yaml"),
@@ -62,13 +70,33 @@ def test_comparison_counts_each_policy(folders: tuple[Path, Path]) -> None:
         assert row["travel_limited_rate"] == pytest.approx(
             (rows["travel_limited_moves"] > 0).mean())
         assert row["max_shaft_set_mm"] == pytest.approx(rows["peak_shaft_set_mm"].max())
+        assert row["p95_shaft_set_mm"] == pytest.approx(rows["peak_shaft_set_mm"].quantile(0.95))
+        assert row["travel_min_mm"] == row["travel_max_mm"] == 3.0
         assert row["mean_steps"] == pytest.approx(rows["steps"].mean())
         assert row["mean_final_offset_mm"] == pytest.approx(rows["final_offset_radial_mm"].mean())
         assert row["ci_low"] <= row["success_rate"] <= row["ci_high"]
     # Results written before the column existed: the share is unknown, not zero.
-    old = compare(data.results.drop(columns=["travel_limited_moves", "peak_shaft_set_mm"]),
-                  ["label"])
+    old = compare(data.results.drop(columns=["travel_limited_moves", "peak_shaft_set_mm",
+                                             "shaft_travel_max_mm"]), ["label"])
     assert old["travel_limited_rate"].isna().all() and old["max_shaft_set_mm"].isna().all()
+    assert old["travel_max_mm"].isna().all()
+
+
+def test_the_travel_cell_says_what_was_used_of_which_limit() -> None:
+    def cell(used: list[float], limits: list[float]) -> str:
+        rows = pd.DataFrame({"peak_shaft_set_mm": used, "shaft_travel_max_mm": limits,
+                             "success": True, "steps": 1, "final_tilt_max_deg": 0.0,
+                             "final_offset_radial_mm": 0.0, "jam": False,
+                             "peak_wall_force_n": 0.0, "label": "p"})
+        return _travel_cell(compare(rows, ["label"]).iloc[0])
+
+    assert cell([1.0, 2.0, 3.0], [3.0] * 3) == "2.90 / 3.00 of 3.00"
+    # two scenarios pooled; 1 + 0.95 x 1.5 = 2.425, which is 2.4249... in binary
+    assert cell([1.0, 2.5], [2.5, 3.0]) == "2.42 / 2.50 of 2.50–3.00"
+    old = compare(pd.DataFrame({"success": [True], "steps": [1], "final_tilt_max_deg": [0.0],
+                                "final_offset_radial_mm": [0.0], "jam": [False],
+                                "peak_wall_force_n": [0.0], "label": ["p"]}), ["label"])
+    assert _travel_cell(old.iloc[0]) == "–"
 
 
 def test_report_is_one_self_contained_html_with_its_pngs(folders: tuple[Path, Path],

@@ -133,11 +133,13 @@ def random_tree_failures(seeds: range) -> tuple[list[str | None], float]:
 
 
 def test_the_implausible_depth_of_a_bearing_point_follows_its_stiffness() -> None:
-    steel = BoltModel(default_params())
-    assert bolt_model.IMPLAUSIBLE_BEARING_FORCE_N / steel.contact.k_bearing == pytest.approx(
-        bolt_model.IMPLAUSIBLE_PENETRATION_M, rel=1e-12)  # 0.1 mm, as for the wall
+    # Steel: 1 kN at 10 kN/mm is 0.1 mm, the wall's depth (the default twin is unchanged).
+    assert BoltModel(default_params()).implausible_depths_m() == (1e-4, 1e-4)
+    # The 2 mm gasket (0.24 kN/mm a point): 1 kN would be 4.1 mm, past its thickness.
     soft = BoltModel(model_params(load_scenario(str(GASKET))))
-    assert bolt_model.IMPLAUSIBLE_BEARING_FORCE_N / soft.contact.k_bearing > 2e-3  # > 2 mm
+    assert bolt_model.IMPLAUSIBLE_BEARING_FORCE_N / soft.contact.k_bearing == pytest.approx(
+        4.1e-3)
+    assert soft.implausible_depths_m() == (1e-4, pytest.approx(2e-3))
 
 
 def test_a_compressed_gasket_is_a_contact_state_not_a_solver_failure(

@@ -382,7 +382,10 @@ def test_summary_says_when_rotations_are_planned_within_the_travel(tmp_path: Pat
     scn = load_default_scenario()
     on = scn.model_copy(update={"episode": scn.episode.model_copy(
         update={"plan_within_travel": True})})
-    assert "rotations planned within the travel" in on.summary()
+    assert "tree rotations planned within the travel" in on.summary()
     assert "planned" not in scn.summary()
     message = _error(tmp_path, _with("episode", plan_within_travel="sometimes"))
     assert "episode.plan_within_travel = 'sometimes'" in message and "bool" in message
+    # The lever model has no joint model to plan with: an error, not a switch that is ignored.
+    message = _error(tmp_path, _with("episode", plan_within_travel=True, rotation_model="lever"))
+    assert "episode.plan_within_travel = True" in message and "rotation_model: contact" in message
