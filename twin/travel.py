@@ -15,7 +15,10 @@ sequences of straight moves (``DIRECTIONS`` directions x ``LENGTHS`` of the max 
 every setpoint kept on or inside the travel circle as the stage keeps it, none that the
 model predicts to wedge the bolt; it returns the first move of the sequence that ends
 nearest the asked tilt (fewer moves on a tie, then the setpoint nearer the engagement
-position). The env calls it only where the joint model's own rotation move would leave the
+position), as commanded (the stage scales it back onto the circle as the plan assumed). The
+cost is the tilt alone: on a mixed tree path (one axis rotates, the other translates) the
+translating axis is asked to keep its tilt, and its asked translation is not planned. The
+env calls it only where the joint model's own rotation move would leave the
 travel circle, with the switch ``episode.plan_within_travel`` on, so every other move is
 unchanged. Receding horizon: the next step plans again from the new estimate.
 """
@@ -78,6 +81,9 @@ def plan_rotation(kin: JointKinematics, pose: Pose, target_tilt_deg: Vec2, setpo
     nearest ``target_tilt_deg`` (theta_xz, theta_yz); ``setpoint`` is where the stage is
     now (mm from the engagement position). ``fallback`` (the joint model's own rotation
     move) is kept where no path gets nearer the asked tilt than it does."""
+    if not all(math.isfinite(v) for v in (*pose, *target_tilt_deg, *setpoint)):
+        return fallback  # nothing to plan from; the env's plant check reports the fault
+
     def cost(p: Pose) -> float:
         return math.hypot(p[0] - target_tilt_deg[0], p[1] - target_tilt_deg[1])
 
@@ -87,7 +93,9 @@ def plan_rotation(kin: JointKinematics, pose: Pose, target_tilt_deg: Vec2, setpo
         motion = kin.predict(node.pose, step)
         if motion.wedged:
             return None
-        first = step if node.depth == 0 else node.first
+        # the first move as commanded: the env scales it back onto the circle the same way
+        # (and flags it), and it keeps within the max move per axis
+        first = move if node.depth == 0 else node.first
         return _Node(cost(motion.pose), node.depth + 1, math.hypot(*new), motion.pose, new,
                      first)
 

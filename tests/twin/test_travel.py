@@ -13,7 +13,7 @@ import twin.env as env_module
 from twin.actions import limit_move
 from twin.controllers import geometric_action
 from twin.env import BoltPostureEnv, joint_context
-from twin.kinematics import Pose
+from twin.kinematics import Pose, Vec2
 from twin.scenario import Scenario, load_default_scenario, load_scenario
 from twin.travel import DIRECTIONS, LENGTHS, _on_stage, candidate_moves, plan_rotation
 
@@ -32,11 +32,12 @@ def planned(scenario: Scenario, on: bool) -> Scenario:
         update={"plan_within_travel": on})})
 
 
-def uprighting(pose: Pose, plan: bool, steps: int = 15) -> tuple[list[float], list[float]]:
+def uprighting(pose: Pose, plan: bool, steps: int = 15
+               ) -> tuple[list[float], list[float], list[Vec2]]:
     """The joint model as the plant: rotations to upright (the max tilt step at most),
     each move within the max move, setpoints as the stage takes them -> the tilt and the
-    setpoint's distance after every move."""
-    setpoint, tilts, reach = (0.0, 0.0), [], []
+    setpoint's distance after every move, and the planned moves as commanded."""
+    setpoint, tilts, reach, planned_moves = (0.0, 0.0), [], [], []
     r = CONTEXT.max_tilt_step_deg
     for _ in range(steps):
         peak = max(abs(pose[0]), abs(pose[1]), 1e-12)
@@ -46,12 +47,13 @@ def uprighting(pose: Pose, plan: bool, steps: int = 15) -> tuple[list[float], li
         if plan and math.hypot(setpoint[0] + move[0], setpoint[1] + move[1]) > TRAVEL:
             move = plan_rotation(KIN, pose, (pose[0] + ask[0], pose[1] + ask[1]), setpoint,
                                  TRAVEL, CONTEXT.max_move_mm, move)
+            planned_moves.append(move)
         new = _on_stage(setpoint, move, TRAVEL)
         pose = KIN.predict(pose, (new[0] - setpoint[0], new[1] - setpoint[1])).pose
         setpoint = new
         tilts.append(math.hypot(pose[0], pose[1]))
         reach.append(math.hypot(*setpoint))
-    return tilts, reach
+    return tilts, reach, planned_moves
 
 
 def test_candidate_moves_span_the_circle_within_the_max_move() -> None:
@@ -71,14 +73,14 @@ def test_the_stage_scales_a_setpoint_back_onto_its_circle() -> None:
 
 @pytest.mark.parametrize("pose", FAR_WALL_POSES)
 def test_a_planned_rotation_uprights_the_bolt_the_plain_one_cannot(pose: Pose) -> None:
-    plain_tilt, plain_reach = uprighting(pose, plan=False)
-    tilt, reach = uprighting(pose, plan=True)
+    plain_tilt, plain_reach, _ = uprighting(pose, plan=False)
+    tilt, _, moves = uprighting(pose, plan=True)
     # Plain: the shank never gets to the far wall; the stage sits on its travel circle.
     assert min(plain_tilt) > 0.2 and plain_reach[-1] == pytest.approx(TRAVEL)
-    # Planned: another point of the wall, upright to a hundredth of a degree, and no
-    # setpoint leaves the circle.
-    assert min(tilt) < 0.02
-    assert max(reach) <= TRAVEL * (1.0 + 1e-12)
+    # Planned: another point of the wall, upright to a hundredth of a degree; every planned
+    # move as commanded is within the max move per axis.
+    assert min(tilt) < 0.02 and moves
+    assert max(max(abs(x), abs(y)) for x, y in moves) <= CONTEXT.max_move_mm * (1 + 1e-12)
 
 
 def test_the_plain_move_stays_where_no_path_does_better() -> None:
@@ -92,12 +94,19 @@ def test_the_plain_move_stays_where_no_path_does_better() -> None:
     assert move == fallback
 
 
-def test_plan_keeps_every_setpoint_on_or_inside_the_circle() -> None:
-    pose, setpoint = FAR_WALL_POSES[0], (1.2, 2.7)
+def test_a_planned_move_is_one_the_plan_was_built_from() -> None:
+    """From a setpoint on the circle the first move is a candidate as commanded (within the
+    max move per axis; the stage scales it back onto the circle), not the scaled step."""
+    pose, setpoint = FAR_WALL_POSES[0], (1.2, math.sqrt(TRAVEL**2 - 1.2**2))
     move = plan_rotation(KIN, pose, (0.0, 0.0), setpoint, TRAVEL, CONTEXT.max_move_mm,
                          (0.0, -1.0))
-    assert max(abs(move[0]), abs(move[1])) <= CONTEXT.max_move_mm * (1.0 + 1e-12)
-    assert math.hypot(setpoint[0] + move[0], setpoint[1] + move[1]) <= TRAVEL * (1 + 1e-12)
+    assert move in candidate_moves(CONTEXT.max_move_mm)
+
+
+def test_nothing_is_planned_from_a_pose_that_is_not_finite() -> None:
+    fallback = (0.1, 0.2)
+    assert plan_rotation(KIN, Pose(math.nan, 0.0, 0.0, 0.0), (0.0, 0.0), (2.9, 0.0), TRAVEL,
+                         CONTEXT.max_move_mm, fallback) == fallback
 
 
 def _episode(scenario: Scenario, seed: int) -> tuple[bool, int, list[tuple[float, ...]]]:
@@ -126,10 +135,18 @@ def test_the_env_plans_only_where_the_move_would_leave_the_circle(
         assert _episode(planned(scenario, True), seed) == _episode(scenario, seed)
 
 
-def test_a_station_that_plans_corrects_a_far_wall_episode_of_the_m24_joint() -> None:
+def test_a_station_that_plans_corrects_a_far_wall_episode_of_the_m24_joint(
+        monkeypatch: pytest.MonkeyPatch) -> None:
     """Tuning seed 7001 (not an evaluation seed): the geometric controller without planning
     runs the stage into its travel limit until the time limit; with it, it corrects."""
     success, limited, _ = _episode(M24, 7001)
     assert not success and limited >= 40
-    success, limited, _ = _episode(planned(M24, True), 7001)
-    assert success and limited == 0
+    calls = []
+
+    def counted(*args: object, **kwargs: object) -> Vec2:
+        calls.append(args)
+        return plan_rotation(*args, **kwargs)  # type: ignore[arg-type]
+
+    monkeypatch.setattr(env_module, "plan_rotation", counted)
+    success, limited, poses = _episode(planned(M24, True), 7001)
+    assert success and calls and len(poses) < 40
