@@ -633,7 +633,22 @@ class Scenario(_Section):
                if self.station.weight_moment == "every_pose" else ""),
             f"  plant: servo {self.plant.servo_fmu}, bolt {self.plant.bolt_fmu}",
         ]
+        reach = self._farthest_initial_offset_mm()
+        if reach is not None and reach > e.shaft_travel_max_mm:
+            lines.append(f"  warning: initial offsets reach {reach:.3g} mm from the hole axis, "
+                         f"beyond the stage's {e.shaft_travel_max_mm:g} mm of travel: an "
+                         "episode that starts that far off cannot be centred")
         return "\n".join(lines)
+
+    def _farthest_initial_offset_mm(self) -> float | None:
+        """Largest radial head offset an initial pose can have (mm; the table's largest, or
+        the distribution's bound with the fixture bias); None if the table is not read."""
+        p = self.initial_pose
+        if p.distribution == "table":
+            table = self.pose_table() if self._source_dir is not None else None
+            return None if table is None else float(np.hypot(table[:, 2], table[:, 3]).max())
+        return math.hypot(p.offset_max_mm + abs(p.bias_s_x_mm),
+                          p.offset_max_mm + abs(p.bias_s_y_mm))
 
 
 def _fields_at(loc: tuple[str, ...]) -> list[str]:

@@ -389,3 +389,19 @@ def test_summary_says_when_rotations_are_planned_within_the_travel(tmp_path: Pat
     # The lever model has no joint model to plan with: an error, not a switch that is ignored.
     message = _error(tmp_path, _with("episode", plan_within_travel=True, rotation_model="lever"))
     assert "episode.plan_within_travel = True" in message and "rotation_model: contact" in message
+
+
+def test_summary_warns_when_an_initial_offset_is_beyond_the_travel() -> None:
+    scn = load_default_scenario()  # offsets up to 0.6 mm per axis: 0.849 mm radially
+
+    def travel(mm: float) -> str:
+        return with_travel(scn, mm).summary()
+
+    assert "warning" not in scn.summary() and "warning" not in travel(0.85)
+    assert "warning: initial offsets reach 0.849 mm from the hole axis, beyond the stage's " \
+           "0.8 mm of travel" in travel(0.8)
+
+
+def with_travel(scn: Scenario, mm: float) -> Scenario:
+    return scn.model_copy(update={"episode": scn.episode.model_copy(
+        update={"shaft_travel_max_mm": mm})})
