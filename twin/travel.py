@@ -25,6 +25,7 @@ unchanged. Receding horizon: the next step plans again from the new estimate.
 
 from __future__ import annotations
 
+import functools
 import math
 from typing import NamedTuple
 
@@ -62,17 +63,18 @@ def _on_stage(setpoint: Vec2, move: Vec2, travel_mm: float) -> Vec2:
     return x, y
 
 
-def candidate_moves(max_move_mm: float) -> list[Vec2]:
+@functools.cache
+def candidate_moves(max_move_mm: float) -> tuple[Vec2, ...]:
     """The moves a plan is built from: ``DIRECTIONS`` x ``LENGTHS``, within the max move per
-    axis (scaled as a whole, keeping the direction)."""
-    moves = []
+    axis (scaled as a whole, keeping the direction); one tuple per max move."""
+    moves: list[Vec2] = []
     for k in range(DIRECTIONS):
         angle = 2.0 * math.pi * k / DIRECTIONS
         ux, uy = math.cos(angle), math.sin(angle)
         peak = max(abs(ux), abs(uy))  # the longer axis at the max move
         moves.extend((ux / peak * share * max_move_mm, uy / peak * share * max_move_mm)
                      for share in LENGTHS)
-    return moves
+    return tuple(moves)
 
 
 def plan_rotation(kin: JointKinematics, pose: Pose, target_tilt_deg: Vec2, setpoint: Vec2,
@@ -102,8 +104,8 @@ def plan_rotation(kin: JointKinematics, pose: Pose, target_tilt_deg: Vec2, setpo
     moves = candidate_moves(max_move_mm)
     start = _Node(cost(pose), 0, math.hypot(*setpoint), Pose(*pose), setpoint, (0.0, 0.0))
     plain = expand(start, fallback)
-    best = plain if plain is not None else start
-    frontier = [start]
+    reference = plain if plain is not None else start  # what the fallback gets to
+    best, frontier = reference, [start]
     for _ in range(DEPTH):
         seen: dict[tuple[int, int, int, int], _Node] = {}
         for node in frontier:
@@ -120,9 +122,7 @@ def plan_rotation(kin: JointKinematics, pose: Pose, target_tilt_deg: Vec2, setpo
         frontier = sorted(seen.values())[:BEAM]
         if frontier and frontier[0] < best:
             best = frontier[0]
-    if best is start or best is plain or best.cost >= (plain or start).cost:
-        return fallback
-    return best.first
+    return best.first if best.cost < reference.cost else fallback
 
 
 __all__ = ["BEAM", "DEPTH", "DIRECTIONS", "LENGTHS", "candidate_moves", "plan_rotation"]

@@ -1,0 +1,64 @@
+"""Bad options of the benches that take scenario fields and files: one error line, exit 2."""
+
+from __future__ import annotations
+
+import importlib.util
+import subprocess
+import sys
+from pathlib import Path
+from types import ModuleType
+
+import pytest
+
+REPO_DIR = Path(__file__).resolve().parent.parent
+
+
+def _bench(name: str) -> ModuleType:
+    spec = importlib.util.spec_from_file_location(f"_bench_{name}", REPO_DIR / "bench" /
+                                                  f"{name}.py")
+    assert spec is not None and spec.loader is not None
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+STATION_ARGS = ["--field", "episode.plan_within_travel", "--values", "true", "--episodes", "1",
+                "--plant", "inprocess"]
+
+
+@pytest.mark.parametrize(("extra", "message"), [
+    (["--set", "foo"], "--set foo: expected SECTION.NAME=VALUE of a field other than --field"),
+    (["--set", "episode.plan_within_travel=false"], "a field other than --field"),
+    (["--set", "station.weight_moment=every_pose", "--set", "station.weight_moment=as_placed"],
+     "station.weight_moment is set twice"),
+])
+def test_station_set_option_errors(extra: list[str], message: str, tmp_path: Path,
+                                   capsys: pytest.CaptureFixture[str]) -> None:
+    with pytest.raises(SystemExit) as exit_info:
+        _bench("station").parse_args([*STATION_ARGS, *extra, "--out",
+                                      str(tmp_path / "s.json")])
+    assert exit_info.value.code == 2 and message in capsys.readouterr().err
+
+
+def test_station_set_value_the_scenario_refuses(tmp_path: Path,
+                                                capsys: pytest.CaptureFixture[str]) -> None:
+    station = _bench("station")
+    station.BUILD = tmp_path / "copies"  # keep the copies out of build/
+    code = station.main([*STATION_ARGS, "--set", "station.weight_moment=bogus", "--out",
+                         str(tmp_path / "s.json")])
+    err = capsys.readouterr().err
+    assert code == 2 and "station.weight_moment = 'bogus'" in err and "Traceback" not in err
+    assert not list((tmp_path / "copies").glob("*.yaml"))  # no copy left behind
+    assert not (tmp_path / "s.json").exists()
+
+
+@pytest.mark.parametrize(("args", "message"), [
+    (["--episodes", "0"], "--episodes 0: expected at least 1"),
+    (["--scenario", "no_such.yaml"], "no_such.yaml: scenario file not found"),
+])
+def test_jam_soak_errors(args: list[str], message: str, tmp_path: Path) -> None:
+    proc = subprocess.run([sys.executable, str(REPO_DIR / "bench" / "jam_soak.py"), *args,
+                           "--out", str(tmp_path / "soak.json")],
+                          capture_output=True, text=True, timeout=120, cwd=REPO_DIR)
+    assert proc.returncode == 2 and message in proc.stderr and "Traceback" not in proc.stderr
+    assert not (tmp_path / "soak.json").exists()
