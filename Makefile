@@ -38,9 +38,11 @@ run: $(FMUS)
 	$(PY) -m agent.cli report $(RUN_DIR)/eval
 	@echo "report: $(RUN_DIR)/eval/report/report.html"
 
+# Two test processes (pytest-xdist; the tests' own env workers fill the cores too, so more
+# only contend), each test module in one of them (its module fixtures built once).
 test: $(FMUS)
 	$(PY) -m ruff check .
-	$(PY) -m pytest -q
+	$(PY) -m pytest -q -n 2 --dist loadfile
 
 bench: $(FMUS)
 	$(PY) bench/twin_speed.py

@@ -40,7 +40,7 @@ import math
 import os
 import shutil
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -51,13 +51,14 @@ import torch
 from tqdm import tqdm
 
 from agent.checkpoint import read_checkpoint
+from agent.envs import EnvFactory, make_twin_env, worker_env
 from agent.mappo import PAPER_PRIOR_SIZES, AlgoConfig, get_algorithm, make_agent
 from agent.ppo import PPO
 from agent.prior import PriorReport, load_prior, save_prior
-from agent.replay import ReplayRecorder, SeededEpisodes, episode_seed
+from agent.replay import ReplayRecorder, episode_seed
 from agent.runfiles import git_revision, save_torch, write_metrics_csv, write_text
 from agent.trained import BEST_MODEL, save_model
-from twin.env import BoltPostureEnv, PlantKind
+from twin.env import PlantKind
 from twin.ray_vector import RayVectorEnv, check_ray_address, connect_ray, disconnect_ray
 from twin.scenario import Scenario, load_scenario
 from twin.vector import ProcessVectorEnv, WorkerVectorEnv
@@ -68,7 +69,6 @@ except ImportError:  # pragma: no cover - depends on the installation
     SummaryWriter = None
 
 log = logging.getLogger(__name__)
-EnvFactory = Callable[[], gym.Env[Any, Any]]
 #: Evaluation episode j starts from seed EVAL_SEED_BASE + j (same set at every evaluation).
 EVAL_SEED_BASE = 10_000
 CHECKPOINT_FORMAT = "bolttwin.train"
@@ -81,20 +81,6 @@ WALL_CLOCK_COLUMNS: tuple[str, ...] = (
 RESUME_KEYS: tuple[str, ...] = ("scenario_paths", "seed", "num_envs", "num_steps",
                                 "total_steps", "plant", "eval_every", "eval_episodes",
                                 "prior_sizes")
-
-
-# --------------------------------------------------------------------------- env side
-def make_twin_env(scenarios: Scenario | Sequence[Scenario], action_type: str,
-                  plant: PlantKind, history: int = 1, estimate: bool = True
-                  ) -> gym.Env[Any, Any]:
-    """``BoltPostureEnv`` on one or several scenarios (it ends episodes at ``max_steps``)."""
-    return BoltPostureEnv(scenarios, action_type=action_type,  # type: ignore[arg-type]
-                          plant=plant, history=history, estimate=estimate)
-
-
-def _worker_env(base: EnvFactory, stream: int, index: int) -> SeededEpisodes:
-    """Module level, so ``functools.partial`` of it pickles into a spawned worker."""
-    return SeededEpisodes(base(), stream, index)
 
 
 # --------------------------------------------------------------------------- evaluation
@@ -410,7 +396,7 @@ def train(scenario_path: str | os.PathLike[str] | Sequence[str | os.PathLike[str
         if not eval_episodes:
             eval_env.close()
             eval_env = None
-        factories = [functools.partial(_worker_env, base, seed, i) for i in range(num_envs)]
+        factories = [functools.partial(worker_env, base, seed, i) for i in range(num_envs)]
         envs = ReplayRecorder(_worker_envs(factories, ray_address, envs_per_worker))
         _start_rollouts(run, ppo, envs, data)
         run.open_writer(ppo.global_step if data is not None else None)

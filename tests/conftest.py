@@ -10,6 +10,7 @@ from pathlib import Path
 from types import ModuleType
 
 import pytest
+from filelock import FileLock
 
 REPO_DIR = Path(__file__).resolve().parent.parent
 FMU_DIR = REPO_DIR / "build" / "fmus"
@@ -45,14 +46,17 @@ def fmu_dir() -> Path:
     build = _load_build_script()
     newest = _newest_source_mtime()
     errors: dict[str, Exception] = {}
-    for name, builder in build.BUILDERS.items():
-        target = FMU_DIR / f"{name}.fmu"
-        if target.is_file() and target.stat().st_mtime >= newest:
-            continue
-        try:
-            builder(FMU_DIR)
-        except Exception as exc:
-            errors[name] = exc
+    FMU_DIR.mkdir(parents=True, exist_ok=True)
+    # pytest-xdist's processes check in turn: the first builds, the others find it built.
+    with FileLock(str(FMU_DIR.parent / ".fmus.lock")):
+        for name, builder in build.BUILDERS.items():
+            target = FMU_DIR / f"{name}.fmu"
+            if target.is_file() and target.stat().st_mtime >= newest:
+                continue
+            try:
+                builder(FMU_DIR)
+            except Exception as exc:
+                errors[name] = exc
     _BUILD_ERRORS.update(errors)
     return FMU_DIR
 

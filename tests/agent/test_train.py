@@ -7,6 +7,7 @@ import functools
 import json
 import logging
 import math
+import pickle
 import re
 import shutil
 import subprocess
@@ -211,6 +212,34 @@ def test_twin_envs_sharing_a_worker_play_as_in_their_own_workers() -> None:
         finally:
             envs.close()
     assert np.array_equal(runs[0], runs[1]) and not np.array_equal(runs[0][:, 0], runs[0][:, 1])
+
+
+def test_the_env_workers_never_import_torch(monkeypatch: pytest.MonkeyPatch,
+                                           tmp_path: Path) -> None:
+    """The env factories train() hands its workers unpickle, in a fresh interpreter as in a
+    spawned worker, without importing torch (the learner's alone: a worker then starts in
+    about a second, not three, and holds about 80 MB, not 270)."""
+    import agent.train
+
+    handed: list[Any] = []
+
+    class Handed(Exception):
+        pass
+
+    def capture(factories: list[Any], *_: Any) -> Any:
+        handed.extend(factories)
+        raise Handed  # stop before any worker starts
+
+    monkeypatch.setattr(agent.train, "_worker_envs", capture)
+    with pytest.raises(Handed):
+        train(SCENARIO, "mappo", 64, run_dir=tmp_path / "run", num_envs=2, num_steps=32,
+              eval_episodes=0, progress=False)
+    assert len(handed) == 2
+    code = ("import pickle, sys; factories = pickle.loads(sys.stdin.buffer.read()); "
+            "print(sorted(m for m in ('torch', 'agent.train') if m in sys.modules))")
+    out = subprocess.run([sys.executable, "-c", code], input=pickle.dumps(handed),
+                         capture_output=True, check=True).stdout.decode()
+    assert out.strip() == "[]"
 
 
 # --------------------------------------------------------------------------- resume
