@@ -39,10 +39,10 @@ run: $(FMUS)
 	@echo "report: $(RUN_DIR)/eval/report/report.html"
 
 # Two test processes (pytest-xdist; the tests' own env workers fill the cores too, so more
-# only contend), each test module in one of them (its module fixtures built once).
+# only contend), each test module in one of them (groups: tests/conftest.py).
 test: $(FMUS)
 	$(PY) -m ruff check .
-	$(PY) -m pytest -q -n 2 --dist loadfile
+	$(PY) -m pytest -q -n 2 --dist loadgroup
 
 bench: $(FMUS)
 	$(PY) bench/twin_speed.py

@@ -3,12 +3,14 @@
 A worker process (or Ray actor) unpickles its env factories, and with them imports the
 module they are defined in. Defined here, next to nothing but the twin and the seeded
 episode streams, a worker never imports torch: it starts about two seconds sooner and
-holds a few hundred MB less (``agent.train`` imports torch for the learner).
+holds about 180 MB less (``agent.train`` imports torch for the learner;
+``bench/worker_start.py``). The main module is imported in a spawned worker too: the
+``bolttwin`` command imports torch only where it trains.
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from typing import Any
 
 import gymnasium as gym
@@ -16,8 +18,7 @@ import gymnasium as gym
 from agent.replay import SeededEpisodes
 from twin.env import BoltPostureEnv, PlantKind
 from twin.scenario import Scenario
-
-EnvFactory = Callable[[], gym.Env[Any, Any]]
+from twin.vector import EnvFactory
 
 
 def make_twin_env(scenarios: Scenario | Sequence[Scenario], action_type: str,

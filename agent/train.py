@@ -393,6 +393,10 @@ def train(scenario_path: str | os.PathLike[str] | Sequence[str | os.PathLike[str
         ppo, report = _make_ppo(run, data, paths, prior_sizes, eval_env)
         if data is not None:
             _repair_config(run, paths, report)
+        # A plant that cannot start (e.g. a stale compiled library) fails here, as one
+        # error, not in every worker, each replaced until the run gives up. (Evaluations
+        # seed every episode, so this reset changes nothing.)
+        eval_env.reset(seed=EVAL_SEED_BASE)
         if not eval_episodes:
             eval_env.close()
             eval_env = None

@@ -97,6 +97,16 @@ def fmus_missing() -> bool:
     return True
 
 
+def check_out(parser: argparse.ArgumentParser, out: Path) -> None:
+    """``parser.error`` (exit 2) before any work if the JSON cannot be written to ``out``."""
+    try:
+        out.parent.mkdir(parents=True, exist_ok=True)
+    except OSError as err:
+        parser.error(f"--out {out}: cannot make its folder ({err.strerror})")
+    if out.is_dir() or not os.access(out.parent, os.W_OK):
+        parser.error(f"--out {out}: expected a file path in a writable folder")
+
+
 def worker_counts() -> list[int]:
     cores = os.cpu_count() or 1
     return sorted({1, min(2, cores), cores})

@@ -20,6 +20,22 @@ FMU_SOURCES = REPO_DIR / "fmus"
 SOURCE_DIRS = (FMU_SOURCES, REPO_DIR / "twin")
 #: The shared FMI 2.0 skeleton of the C FMUs (``fmus/fmi2_common/``).
 FMI2_SKELETON_FILES = ("fmi2_skeleton.c", "fmi2_skeleton.h", "fmi2_fmu.cmake")
+#: Test modules that share one pytest-xdist process (``make test``: ``--dist loadgroup``):
+#: those that start a local Ray (two Ray instances would contend for the two cores), and
+#: those that use the session's trained run and policy FMU (built once, not per process).
+#: Every other module is a group of its own, so its module fixtures are built once.
+SHARED_PROCESS = {"test_train_ray.py": "ray", "test_evaluate.py": "ray",
+                  "test_export.py": "policy-fmu", "test_ssp.py": "policy-fmu",
+                  "test_fmi2_skeleton.py": "policy-fmu"}
+
+
+def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
+    """The pytest-xdist group of every test (see ``SHARED_PROCESS``)."""
+    if not config.pluginmanager.hasplugin("xdist"):
+        return
+    for item in items:
+        group = SHARED_PROCESS.get(item.path.name, item.nodeid.split("::")[0])
+        item.add_marker(pytest.mark.xdist_group(group))
 
 
 def _load_build_script() -> ModuleType:
@@ -35,6 +51,11 @@ def _newest_source_mtime() -> float:
                 if p.is_file() and "__pycache__" not in p.parts), default=0.0)
 
 
+#: How long a test process waits for another's FMU build (a few minutes at most) before
+#: it fails with filelock's Timeout instead of waiting on a hung build for ever.
+BUILD_LOCK_TIMEOUT_S = 900
+
+
 @pytest.fixture(scope="session")
 def fmu_dir() -> Path:
     """``build/fmus`` with every FMU of ``fmus/build.py`` built.
@@ -48,7 +69,7 @@ def fmu_dir() -> Path:
     errors: dict[str, Exception] = {}
     FMU_DIR.mkdir(parents=True, exist_ok=True)
     # pytest-xdist's processes check in turn: the first builds, the others find it built.
-    with FileLock(str(FMU_DIR.parent / ".fmus.lock")):
+    with FileLock(str(FMU_DIR.parent / ".fmus.lock"), timeout=BUILD_LOCK_TIMEOUT_S):
         for name, builder in build.BUILDERS.items():
             target = FMU_DIR / f"{name}.fmu"
             if target.is_file() and target.stat().st_mtime >= newest:

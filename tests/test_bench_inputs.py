@@ -62,3 +62,22 @@ def test_jam_soak_errors(args: list[str], message: str, tmp_path: Path) -> None:
                           capture_output=True, text=True, timeout=120, cwd=REPO_DIR)
     assert proc.returncode == 2 and message in proc.stderr and "Traceback" not in proc.stderr
     assert not (tmp_path / "soak.json").exists()
+
+
+@pytest.mark.parametrize(("bench", "args", "message"), [
+    ("worker_start", ["--workers", "0"], "--workers 0, --rounds 5: expected at least 1"),
+    ("worker_start", ["--out", "{file}/x.json"], "cannot make its folder"),
+    ("worker_start", ["--out", "{tmp}"], "expected a file path in a writable folder"),
+    ("test_step", ["--rounds", "0"], "--rounds 0: expected at least 1"),
+    ("test_step", ["--variant", "a=b"], "expected NAME=CHECKOUT::PYTEST_ARGS"),
+    ("test_step", ["--variant", "a={tmp}::-q"], "has no tests/ folder"),
+    ("test_step", ["--out", "{tmp}"], "expected a file path in a writable folder"),
+])
+def test_speed_bench_errors(bench: str, args: list[str], message: str, tmp_path: Path) -> None:
+    """Bad options and an --out that cannot be written stop before any work: one line,
+    exit 2."""
+    (tmp_path / "file").write_text("")
+    args = [a.format(file=tmp_path / "file", tmp=tmp_path) for a in args]
+    proc = subprocess.run([sys.executable, str(REPO_DIR / "bench" / f"{bench}.py"), *args],
+                          capture_output=True, text=True, timeout=120, cwd=REPO_DIR)
+    assert proc.returncode == 2 and message in proc.stderr and "Traceback" not in proc.stderr

@@ -12,7 +12,7 @@ because an actor method call costs several times an env step's IPC on a loaded m
 A lost actor (``ray.kill``, its process or node died) is replaced and logged with Ray's
 reason. What happens to the interrupted episodes of its envs:
 
-* With ``recovery`` set (``agent.train.ReplayRecorder`` sets it): the replacement resets
+* With ``recovery`` set (``agent.replay.ReplayRecorder`` sets it): the replacement resets
   every env of the actor with ``recovery(i)``, the reset arguments that replay env ``i``'s
   current episode from its seed up to the step that was lost (``SeededEpisodes``' replay
   option), then runs that step again. The twin is deterministic given the seed and the

@@ -8,7 +8,7 @@ the lost one, logs it, and reports each of their interrupted episodes as truncat
 worker lost during a reset is replaced and asked for the same resets once more (the same
 episodes, or a resumed run's replays) before its envs go on from new seed streams.
 
-With ``recovery`` set (``agent.train.ReplayRecorder`` sets it), a worker lost during a
+With ``recovery`` set (``agent.replay.ReplayRecorder`` sets it), a worker lost during a
 step is not cut: its replacement resets each of its envs with ``recovery(i)``, the reset
 arguments that replay env ``i``'s episode from its seed up to the lost step, and runs the
 step again, so the run goes on as if nothing had happened (the twin is deterministic given
@@ -262,6 +262,10 @@ class ProcessVectorEnv(WorkerVectorEnv):
         a new seed stream (never the lost episodes again)."""
         self._restart(g)
         return self._new_streams(g)
+
+    def worker_pids(self) -> list[int]:
+        """Process id of every worker."""
+        return [self._call(g, "pid", None) for g in range(len(self.groups))]
 
     def _call(self, g: int, command: str, payload: Any) -> Any:
         """One round trip to worker ``g``; a lost worker raises one of ``LOST``."""

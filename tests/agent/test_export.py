@@ -273,12 +273,14 @@ def test_export_errors_name_the_file_and_leave_nothing(
                                                           "empty-run"]
 
 
-def _slave(fmu: Path, **params: float) -> tuple[object, dict[str, int]]:
+def _slave(fmu: Path, folder: Path, **params: float) -> tuple[object, dict[str, int]]:
+    """An instance of ``fmu`` unpacked into ``folder`` (a test's tmp_path: nothing is left
+    in the system's temp dir), in initialisation mode with ``params`` set."""
     from fmpy import extract, read_model_description
     from fmpy.fmi2 import FMU2Slave
 
     md = read_model_description(str(fmu))
-    slave = FMU2Slave(guid=md.guid, unzipDirectory=extract(str(fmu)),
+    slave = FMU2Slave(guid=md.guid, unzipDirectory=extract(str(fmu), unzipdir=str(folder)),
                       modelIdentifier=md.coSimulation.modelIdentifier, instanceName="t")
     vrs = {v.name: v.valueReference for v in md.modelVariables}
     slave.instantiate()
@@ -289,14 +291,15 @@ def _slave(fmu: Path, **params: float) -> tuple[object, dict[str, int]]:
     return slave, vrs
 
 
-def test_policy_fmu_rejects_bad_parameters_and_inputs(policy_fmu: Path) -> None:
+def test_policy_fmu_rejects_bad_parameters_and_inputs(policy_fmu: Path, tmp_path: Path
+                                                      ) -> None:
     from fmpy.fmi1 import FMICallException  # FMPy raises it for FMI 2.0 calls too
 
-    slave, _ = _slave(policy_fmu, clearance_mm=-1.0)
+    slave, _ = _slave(policy_fmu, tmp_path / "a", clearance_mm=-1.0)
     with pytest.raises(FMICallException):  # clearance must be > 0
         slave.exitInitializationMode()
     slave.freeInstance()
-    slave, vrs = _slave(policy_fmu)
+    slave, vrs = _slave(policy_fmu, tmp_path / "b")
     slave.exitInitializationMode()
     slave.setReal([vrs["theta_xz_deg"]], [float("nan")])
     with pytest.raises(FMICallException):
@@ -304,8 +307,8 @@ def test_policy_fmu_rejects_bad_parameters_and_inputs(policy_fmu: Path) -> None:
     slave.freeInstance()
 
 
-def test_policy_fmu_state_restores_its_history(policy_fmu: Path) -> None:
-    slave, vrs = _slave(policy_fmu, sample_period_s=0.0)
+def test_policy_fmu_state_restores_its_history(policy_fmu: Path, tmp_path: Path) -> None:
+    slave, vrs = _slave(policy_fmu, tmp_path, sample_period_s=0.0)
     slave.exitInitializationMode()
     pose, out = [vrs[n] for n in FMU_INPUTS], [vrs["x_set_mm"], vrs["y_set_mm"]]
 

@@ -216,9 +216,9 @@ def test_twin_envs_sharing_a_worker_play_as_in_their_own_workers() -> None:
 
 def test_the_env_workers_never_import_torch(monkeypatch: pytest.MonkeyPatch,
                                            tmp_path: Path) -> None:
-    """The env factories train() hands its workers unpickle, in a fresh interpreter as in a
-    spawned worker, without importing torch (the learner's alone: a worker then starts in
-    about a second, not three, and holds about 80 MB, not 270)."""
+    """The env factories train() hands its workers unpickle, build their env and reset it in
+    a fresh interpreter, as in a spawned worker, without importing torch (the learner's
+    alone: a worker then starts in about 1.3 s, not 3.4, and holds about 80 MB, not 262)."""
     import agent.train
 
     handed: list[Any] = []
@@ -233,13 +233,38 @@ def test_the_env_workers_never_import_torch(monkeypatch: pytest.MonkeyPatch,
     monkeypatch.setattr(agent.train, "_worker_envs", capture)
     with pytest.raises(Handed):
         train(SCENARIO, "mappo", 64, run_dir=tmp_path / "run", num_envs=2, num_steps=32,
-              eval_episodes=0, progress=False)
+              eval_episodes=0, progress=False, plant="inprocess")
     assert len(handed) == 2
     code = ("import pickle, sys; factories = pickle.loads(sys.stdin.buffer.read()); "
+            "factories[0]().reset(seed=0); "
             "print(sorted(m for m in ('torch', 'agent.train') if m in sys.modules))")
-    out = subprocess.run([sys.executable, "-c", code], input=pickle.dumps(handed),
-                         capture_output=True, check=True).stdout.decode()
-    assert out.strip() == "[]"
+    proc = subprocess.run([sys.executable, "-c", code], input=pickle.dumps(handed),
+                          capture_output=True)
+    assert proc.returncode == 0, proc.stderr.decode()
+    assert proc.stdout.decode().strip() == "[]"
+
+
+class _PlantThatCannotStart(TinyPostureEnv):
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None
+              ) -> tuple[np.ndarray, dict[str, Any]]:
+        raise RuntimeError("the plant cannot start")
+
+
+def test_a_plant_that_cannot_start_fails_before_any_worker(
+        monkeypatch: pytest.MonkeyPatch, tmp_path: Path) -> None:
+    """train() resets its own env before it starts the workers: a broken plant (a stale
+    compiled library, say) is one error there, not one per worker, and no run folder."""
+    import agent.train
+
+    def no_workers(*_: Any) -> Any:
+        raise AssertionError("workers started")
+
+    monkeypatch.setattr(agent.train, "_worker_envs", no_workers)
+    run_dir = tmp_path / "run"
+    with pytest.raises(RuntimeError, match="the plant cannot start"):
+        train(SCENARIO, "mappo_paper", TINY_STEPS, run_dir=run_dir,
+              **{**TINY_RUN, "env_factory": functools.partial(_PlantThatCannotStart, "tree")})
+    assert not run_dir.exists()
 
 
 # --------------------------------------------------------------------------- resume
