@@ -387,16 +387,16 @@ def train(scenario_path: str | os.PathLike[str] | Sequence[str | os.PathLike[str
     eval_env: gym.Env[Any, Any] | None = None
     ray_started = False
     try:
-        if ray_address is not None:  # first: a bad address costs nothing and leaves no folder
-            ray_started = connect_ray(ray_address, math.ceil(num_envs / envs_per_worker))
         eval_env = base()  # also tells the spaces of the env actually trained on
+        # A plant that cannot start (e.g. a stale compiled library) fails here, as one
+        # error, before Ray or any worker starts (each worker would fail and be replaced
+        # until the run gave up). Evaluations seed every episode: this reset changes nothing.
+        eval_env.reset(seed=EVAL_SEED_BASE)
+        if ray_address is not None:  # a failed start leaves no folder (see finally)
+            ray_started = connect_ray(ray_address, math.ceil(num_envs / envs_per_worker))
         ppo, report = _make_ppo(run, data, paths, prior_sizes, eval_env)
         if data is not None:
             _repair_config(run, paths, report)
-        # A plant that cannot start (e.g. a stale compiled library) fails here, as one
-        # error, not in every worker, each replaced until the run gives up. (Evaluations
-        # seed every episode, so this reset changes nothing.)
-        eval_env.reset(seed=EVAL_SEED_BASE)
         if not eval_episodes:
             eval_env.close()
             eval_env = None

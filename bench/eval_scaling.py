@@ -103,8 +103,16 @@ def check_out(parser: argparse.ArgumentParser, out: Path) -> None:
         out.parent.mkdir(parents=True, exist_ok=True)
     except OSError as err:
         parser.error(f"--out {out}: cannot make its folder ({err.strerror})")
-    if out.is_dir() or not os.access(out.parent, os.W_OK):
+    if out.is_dir():
         parser.error(f"--out {out}: expected a file path in a writable folder")
+    existed = out.exists()
+    try:  # a read-only file or file system, /proc, ...: found now, not after the work
+        with out.open("a"):
+            pass
+    except OSError as err:
+        parser.error(f"--out {out}: cannot be written ({err.strerror})")
+    if not existed:
+        out.unlink()
 
 
 def worker_counts() -> list[int]:

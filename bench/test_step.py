@@ -7,8 +7,10 @@ Each ``--variant`` runs ``python -m pytest PYTEST_ARGS`` in the checkout CHECKOU
 sources first on ``PYTHONPATH``; this interpreter, so the same packages), e.g. another
 commit's ``git worktree`` with the built FMUs copied into its ``build/``. The variants run
 interleaved, ``--rounds`` times, the order alternating, so all see the same load. Default:
-this checkout as ``make test`` runs it. Records per run the wall time, the CPU time of
-pytest and every process it started (``RUSAGE_CHILDREN``), and pytest's summary line.
+this checkout with ``make test``'s pytest options (ruff aside; no cache plugin). Records per
+run the wall time, the CPU time of pytest and the processes it waited for
+(``RUSAGE_CHILDREN``), pytest's exit code and summary line (its last stderr line if it
+failed). A variant with a failed run is marked in the table, and the exit code is 1.
 """
 
 from __future__ import annotations
@@ -55,6 +57,9 @@ def run_once(checkout: Path, args: list[str]) -> dict[str, Any]:
     cpu = (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
     lines = proc.stdout.strip().splitlines()
     summary = lines[-1] if lines else ""
+    if proc.returncode:
+        err = proc.stderr.strip().splitlines()
+        summary = f"exit {proc.returncode}: {err[-1] if err else summary}"  # why, if said
     return {"wall_s": wall, "cpu_s": cpu, "returncode": proc.returncode, "summary": summary,
             "passed": int(m.group(1)) if (m := re.search(r"(\d+) passed", summary)) else 0}
 
@@ -99,10 +104,11 @@ def main(argv: list[str] | None = None) -> int:
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps(result_json, indent=2) + "\n")
     print(f"{'variant':16} {'wall s':>7} {'CPU s':>7}   (median of {args.rounds} rounds)")
-    for name, row in result_json["variants"].items():
-        print(f"{name:16} {row['wall_s']:7.0f} {row['cpu_s']:7.0f}")
-    print(f"wrote {args.out}")
     failed = [name for name in runs if any(r["returncode"] for r in runs[name])]
+    for name, row in result_json["variants"].items():
+        mark = "   (a run failed: see above)" if name in failed else ""
+        print(f"{name:16} {row['wall_s']:7.0f} {row['cpu_s']:7.0f}{mark}")
+    print(f"wrote {args.out}")
     if failed:
         print(f"error: pytest failed in {', '.join(failed)}", file=sys.stderr)
         return 1

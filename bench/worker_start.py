@@ -85,8 +85,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--rounds", type=int, default=5)
     parser.add_argument("--out", type=Path, default=OUT)
     args = parser.parse_args(argv)
-    if args.workers < 1 or args.rounds < 1:
-        parser.error(f"--workers {args.workers}, --rounds {args.rounds}: expected at least 1")
+    for name in ("workers", "rounds"):
+        if getattr(args, name) < 1:
+            parser.error(f"--{name} {getattr(args, name)}: expected at least 1")
     # Here, not at the top: a spawned worker runs this module's imports, and this one's
     # (agent.evaluate, pandas) would count in its memory.
     from eval_scaling import check_out, fmus_missing  # bench/ is the script's folder

@@ -24,9 +24,10 @@ FMI2_SKELETON_FILES = ("fmi2_skeleton.c", "fmi2_skeleton.h", "fmi2_fmu.cmake")
 #: those that start a local Ray (two Ray instances would contend for the two cores), and
 #: those that use the session's trained run and policy FMU (built once, not per process).
 #: Every other module is a group of its own, so its module fixtures are built once.
-SHARED_PROCESS = {"test_train_ray.py": "ray", "test_evaluate.py": "ray",
-                  "test_export.py": "policy-fmu", "test_ssp.py": "policy-fmu",
-                  "test_fmi2_skeleton.py": "policy-fmu"}
+SHARED_PROCESS = {"tests/agent/test_train_ray.py": "ray", "tests/agent/test_evaluate.py": "ray",
+                  "tests/agent/test_export.py": "policy-fmu",
+                  "tests/agent/test_ssp.py": "policy-fmu",
+                  "tests/fmus/test_fmi2_skeleton.py": "policy-fmu"}
 
 
 def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
@@ -34,7 +35,8 @@ def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item
     if not config.pluginmanager.hasplugin("xdist"):
         return
     for item in items:
-        group = SHARED_PROCESS.get(item.path.name, item.nodeid.split("::")[0])
+        module = item.nodeid.split("::")[0]
+        group = SHARED_PROCESS.get(module, module)
         item.add_marker(pytest.mark.xdist_group(group))
 
 

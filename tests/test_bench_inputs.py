@@ -65,7 +65,8 @@ def test_jam_soak_errors(args: list[str], message: str, tmp_path: Path) -> None:
 
 
 @pytest.mark.parametrize(("bench", "args", "message"), [
-    ("worker_start", ["--workers", "0"], "--workers 0, --rounds 5: expected at least 1"),
+    ("worker_start", ["--workers", "0"], "--workers 0: expected at least 1"),
+    ("worker_start", ["--out", "/proc/x.json"], "cannot be written"),
     ("worker_start", ["--out", "{file}/x.json"], "cannot make its folder"),
     ("worker_start", ["--out", "{tmp}"], "expected a file path in a writable folder"),
     ("test_step", ["--rounds", "0"], "--rounds 0: expected at least 1"),

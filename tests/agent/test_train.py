@@ -218,7 +218,8 @@ def test_the_env_workers_never_import_torch(monkeypatch: pytest.MonkeyPatch,
                                            tmp_path: Path) -> None:
     """The env factories train() hands its workers unpickle, build their env and reset it in
     a fresh interpreter, as in a spawned worker, without importing torch (the learner's
-    alone: a worker then starts in about 1.3 s, not 3.4, and holds about 80 MB, not 262)."""
+    alone: a worker then starts in under a second, not 2.5 s, and holds about 80 MB, not 268:
+    bench/worker_start.py)."""
     import agent.train
 
     handed: list[Any] = []
