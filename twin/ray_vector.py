@@ -306,10 +306,6 @@ class RayVectorEnv(WorkerVectorEnv):
         """The Ray actor handles, one per group of envs (``ray.kill`` one to test a loss)."""
         return [w.actor for w in self._workers]
 
-    def worker_pids(self) -> list[int]:
-        """Process id of every actor (they run on the nodes Ray chose)."""
-        return [self._call(g, "pid", None) for g in range(len(self.groups))]
-
     def _broadcast(self, command: str, payloads: Sequence[Any],
                    recover: Callable[[int, str], list[Any]]) -> list[Any]:
         """Per-env results of ``command`` sent to every actor at once; ``recover(g,

@@ -169,6 +169,9 @@ class WorkerVectorEnv(VectorEnv):  # type: ignore[misc]
     """What the worker backends share: spaces, batching of per-env results, same-step
     autoreset metadata. Subclasses ship each env's reset/step to its worker."""
 
+    groups: list[list[int]]
+    """The env indices of each worker, in worker order."""
+
     def _set_spaces(self, observation_space: gym.Space[Any], action_space: gym.Space[Any]
                     ) -> None:
         self.single_observation_space, self.single_action_space = (observation_space,
@@ -192,6 +195,14 @@ class WorkerVectorEnv(VectorEnv):  # type: ignore[misc]
     def _reset_envs(self, kwargs: list[dict[str, Any]]) -> list[tuple[Any, dict[str, Any]]]:
         """Each env's ``reset(**kwargs[i])`` result, in env order (by the subclass)."""
         raise NotImplementedError
+
+    def _call(self, g: int, command: str, payload: Any) -> Any:
+        """One round trip to the worker of group ``g`` (by the subclass)."""
+        raise NotImplementedError
+
+    def worker_pids(self) -> list[int]:
+        """Process id of every worker (a Ray actor's on the node Ray chose)."""
+        return [self._call(g, "pid", None) for g in range(len(self.groups))]
 
     def _gather_resets(self, results: Sequence[tuple[Any, dict[str, Any]]]
                        ) -> tuple[Any, dict[str, Any]]:
@@ -262,10 +273,6 @@ class ProcessVectorEnv(WorkerVectorEnv):
         a new seed stream (never the lost episodes again)."""
         self._restart(g)
         return self._new_streams(g)
-
-    def worker_pids(self) -> list[int]:
-        """Process id of every worker."""
-        return [self._call(g, "pid", None) for g in range(len(self.groups))]
 
     def _call(self, g: int, command: str, payload: Any) -> Any:
         """One round trip to worker ``g``; a lost worker raises one of ``LOST``."""
