@@ -51,7 +51,7 @@ from typing import Any, Literal, NamedTuple
 import exudyn as exu
 import exudyn.itemInterface as eii
 import numpy as np
-from exudyn.rigidBodyUtilities import InertiaCylinder
+from exudyn.rigidBodyUtilities import InertiaCylinder, RotationMatrix2RotXYZ
 
 from twin.geometry import STEEL_DENSITY_KG_M3, JointGeometry, Pose
 
@@ -468,6 +468,18 @@ class _Handles:
     node: Any
     socket: Any
     contact: Any
+    shaft_marker: Any
+    counter_moment: Any
+
+
+class _Placed(NamedTuple):
+    """What a placed pose sets in the system (see :meth:`BoltModel._placed`)."""
+
+    rot: np.ndarray
+    face: np.ndarray
+    shaft_ht: Any
+    weight: np.ndarray
+    moment: np.ndarray
 
 
 class BoltModel:
@@ -502,6 +514,7 @@ class BoltModel:
             params.washer_stiffness_n_per_mm > 0 else math.inf
         self._compiled = CompiledContact(self.contact) if params.contact_law == "compiled" \
             else None
+        self._handles: _Handles | None = None  # set once the system is complete
 
     # ------------------------------------------------------------------ building
     def _make_settings(self) -> Any:
@@ -575,46 +588,65 @@ class BoltModel:
         self._fresh = True
 
     def _build(self, pose: BoltPose) -> None:
+        """The multibody system for ``pose``: built on the first reset; later resets move
+        the placed bolt in it (0.1 instead of 0.5 ms), which gives the same system."""
+        if self._handles is None:
+            self._create(pose)
+        else:
+            self._move(pose)
+
+    def _placed(self, pose: BoltPose) -> _Placed:
+        """Everything in the system that depends on the placed pose."""
+        rot, face = self.placement(pose)
+        inertia = self._inertia()
+        k2 = self.geometry.head_centre_height_mm * MM
+        head_world = face + rot[:, 2] * k2
+        # The socket carries the weight as placed: counter-force at the head centre and
+        # counter-moment of the weight about it (COM is below the head centre).
+        com_world = face + rot @ np.asarray(inertia.com)
+        weight = np.array([0.0, 0.0, -inertia.Mass() * self._gravity])
+        moment = np.array(_cross(com_world - head_world, weight))
+        # Socket frame = bolt frame as placed: the float takes the bolt's orientation.
+        shaft_ht = exu.HT(rotation=rot.tolist(), translation=head_world.tolist())
+        return _Placed(rot, face, shaft_ht, weight, moment)
+
+    @property
+    def _gravity(self) -> float:
+        # Carried at every pose: the weight and the socket's counter-load cancel in every
+        # pose, which is no weight and no counter-load at all.
+        return 0.0 if self.params.weight_moment_every_pose else GRAVITY_M_S2
+
+    def _create(self, pose: BoltPose) -> None:
         p, g = self.params, self.geometry
         self._sc = exu.SystemContainer()
         mbs = self._sc.AddSystem()
         self._mbs = mbs
-        rot, face = self.placement(pose)
-        self._axis0 = [float(v) for v in rot[:, 2]]
+        placed = self._placed(pose)
         inertia = self._inertia()
         mass = inertia.Mass()
-        # Carried at every pose: the weight and the socket's counter-load cancel in every
-        # pose, which is no weight and no counter-load at all.
-        gravity = 0.0 if p.weight_moment_every_pose else GRAVITY_M_S2
-        info = mbs.CreateRigidBody(inertia=inertia, referencePosition=face.tolist(),
-                                   referenceRotationMatrix=rot.tolist(),
-                                   gravity=[0.0, 0.0, -gravity],
+        info = mbs.CreateRigidBody(inertia=inertia, referencePosition=placed.face.tolist(),
+                                   referenceRotationMatrix=placed.rot.tolist(),
+                                   gravity=[0.0, 0.0, -self._gravity],
                                    nodeType=exu.NodeType.RotationRxyz, returnDict=True)
         body, node = info["bodyNumber"], info["nodeNumber"]
         ground = mbs.AddObject(eii.ObjectGround())
 
         k2 = g.head_centre_height_mm * MM
-        head_world = face + rot[:, 2] * k2
         m_head = mbs.AddMarker(eii.MarkerBodyRigid(bodyNumber=body, localPosition=[0, 0, k2]))
-        # Socket frame = bolt frame as placed: the float takes the bolt's orientation.
-        m_shaft = mbs.AddMarker(eii.MarkerBodyRigid(
-            bodyNumber=ground, localHT=exu.HT(rotation=rot.tolist(),
-                                              translation=head_world.tolist())))
+        m_shaft = mbs.AddMarker(eii.MarkerBodyRigid(bodyNumber=ground, localHT=placed.shaft_ht))
         socket = mbs.AddObject(eii.ObjectConnectorRigidBodySpringDamper(
             markerNumbers=[m_shaft, m_head], stiffness=self._socket_stiffness().tolist(),
             damping=self._socket_damping(mass, inertia).tolist(), offset=[0.0] * 6))
 
-        # The socket carries the weight as placed: counter-force at the head centre and
-        # counter-moment of the weight about it (COM is below the head centre).
-        com_world = face + rot @ np.asarray(inertia.com)
-        weight = np.array([0.0, 0.0, -mass * gravity])
-        moment = np.cross(com_world - head_world, weight)
         m_head_pos = mbs.AddMarker(eii.MarkerBodyPosition(bodyNumber=body,
                                                           localPosition=[0, 0, k2]))
-        mbs.AddLoad(eii.LoadForceVector(markerNumber=m_head_pos, loadVector=(-weight).tolist()))
+        mbs.AddLoad(eii.LoadForceVector(markerNumber=m_head_pos,
+                                        loadVector=(-placed.weight).tolist()))
         m_body = mbs.AddMarker(eii.MarkerBodyRigid(bodyNumber=body, localPosition=[0, 0, 0]))
-        mbs.AddLoad(eii.LoadTorqueVector(markerNumber=m_body, loadVector=(-moment).tolist()))
+        counter_moment = mbs.AddLoad(eii.LoadTorqueVector(
+            markerNumber=m_body, loadVector=(-placed.moment).tolist()))
 
+        self._ref = [float(v) for v in mbs.GetNodeParameter(node, "referenceCoordinates")]
         contact = self._add_contact_forces(mbs, node)
         # A weak reference: the system must not keep its model alive through a cycle that
         # runs through C++ (Python's collector cannot see it; the FMU leaked 40 kB/reset).
@@ -626,11 +658,31 @@ class BoltModel:
 
         mbs.SetPreStepUserFunction(pre_step)
         mbs.Assemble()
-        self._handles = _Handles(body, node, socket, contact)
+        self._handles = _Handles(body, node, socket, contact, m_shaft, counter_moment)
         socket_rot_k = p.socket_rot_stiffness_nmm_per_deg * 1e-3 * 180.0 / math.pi
         self._play_rad = math.radians(p.socket_angular_play_deg)
         self._slip_rad = p.socket_slip_moment_nmm * 1e-3 / socket_rot_k  # elastic range
-        self._ref = [float(v) for v in mbs.GetNodeParameter(node, "referenceCoordinates")]
+        self._axis0 = [float(v) for v in placed.rot[:, 2]]
+
+    def _move(self, pose: BoltPose) -> None:
+        """Place the bolt of the built system in ``pose``: the node's reference (as
+        ``CreateRigidBody`` computes it), the socket's frame, the counter-moment, and the
+        socket offset the last episode's pre-steps left (the initial accelerations read
+        it)."""
+        mbs, h = self._mbs, self._handles
+        assert h is not None
+        placed = self._placed(pose)
+        # The bolt starts at rest (zero initial velocities, kept from the build).
+        rot_params = list(RotationMatrix2RotXYZ(placed.rot.tolist()))
+        mbs.SetNodeParameter(h.node, "referenceCoordinates", placed.face.tolist() + rot_params)
+        mbs.SetMarkerParameter(h.shaft_marker, "localHT", placed.shaft_ht)
+        mbs.SetLoadParameter(h.counter_moment, "loadVector", (-placed.moment).tolist())
+        mbs.SetObjectParameter(h.socket, "offset", [0.0] * 6)
+        mbs.Assemble()
+        self._ref[:] = [float(v) for v in mbs.GetNodeParameter(h.node, "referenceCoordinates")]
+        if self._compiled is not None:
+            self._compiled.set_reference(self._ref)
+        self._axis0 = [float(v) for v in placed.rot[:, 2]]
 
     def _socket_stiffness(self) -> np.ndarray:
         p = self.params
@@ -659,7 +711,7 @@ class BoltModel:
         converge whenever a contact grazed or friction reversed. A C1-smooth penalty
         evaluated on the current Newton iterate, with its Jacobian supplied, converges.
         """
-        ref = [float(v) for v in mbs.GetNodeParameter(node, "referenceCoordinates")]
+        ref = self._ref  # the reference law reads it; _move updates it in place
         if self._compiled is not None:
             self._compiled.set_reference(ref)
             force, jac = self._compiled.force_user_function, self._compiled.jacobian_user_function
@@ -950,10 +1002,17 @@ def _rot_xyz_and_g(a0: float, a1: float, a2: float
     return rot, g_mat
 
 
+def _cross(a: Vec3, b: Vec3) -> list[float]:
+    """``np.cross`` of two 3-vectors in plain floats: the same products and differences
+    (the same bits), without its 20 us of array handling."""
+    a0, a1, a2 = (float(v) for v in a)
+    b0, b1, b2 = (float(v) for v in b)
+    return [a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0]
+
+
 def _rotation_from_z(axis: np.ndarray) -> np.ndarray:
     """Smallest rotation taking the z axis onto unit vector ``axis`` (Rodrigues)."""
-    z = np.array([0.0, 0.0, 1.0])
-    v = np.cross(z, axis)
+    v = np.array(_cross((0.0, 0.0, 1.0), axis))
     c = float(axis[2])
     if np.linalg.norm(v) < 1e-15:
         return np.eye(3)

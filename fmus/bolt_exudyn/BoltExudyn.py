@@ -9,6 +9,8 @@ them, then ``fmi2Reset`` and re-initialise for a new episode.
 
 from __future__ import annotations
 
+import functools
+import weakref
 from collections.abc import Callable
 from dataclasses import fields
 from typing import Any
@@ -63,6 +65,25 @@ OUTPUTS = {
 }
 
 
+#: Models of instances that are gone, for the next instance of the same joint. PythonFMU
+#: answers every fmi2Reset with a new slave instance, so without them each episode would
+#: build a new Exudyn system (0.5 ms); a model's ``reset`` gives the same system either way.
+_SPARE_MODELS: list[BoltModel] = []
+_MAX_SPARE_MODELS = 4
+
+
+def _model_for(params: BoltModelParams) -> BoltModel:
+    for i, model in enumerate(_SPARE_MODELS):
+        if model.params == params:
+            return _SPARE_MODELS.pop(i)
+    return BoltModel(params)
+
+
+def _spare(model: BoltModel) -> None:
+    _SPARE_MODELS.append(model)
+    del _SPARE_MODELS[:-_MAX_SPARE_MODELS]
+
+
 class BoltExudyn(Fmi2Slave):
     """Exudyn multibody model of a bolt in a clearance hole held by the socket."""
 
@@ -72,22 +93,27 @@ class BoltExudyn(Fmi2Slave):
     def __init__(self, **kwargs: Any) -> None:
         super().__init__(**kwargs)
         self.model: BoltModel | None = None
+        # Accessors through a weak proxy: PythonFMU's own close over the instance, a cycle
+        # that keeps it (and its model) alive until the collector runs; without one the
+        # instance goes at fmi2Reset and hands its model on (see _SPARE_MODELS).
+        me = weakref.proxy(self)
         for table in (GEOMETRY, PHYSICS, INITIAL):
             for name, (value, text) in table.items():
                 setattr(self, name, value)
                 self.register_variable(Real(name, causality=Fmi2Causality.parameter,
                                             variability=Fmi2Variability.tunable,
-                                            description=text))
+                                            description=text, **_accessors(me, name)))
         for name, text in INPUTS.items():
             setattr(self, name, 0.0)
-            self.register_variable(Real(name, causality=Fmi2Causality.input, description=text))
+            self.register_variable(Real(name, causality=Fmi2Causality.input, description=text,
+                                        **_accessors(me, name)))
         # Outputs are computed when first read after a step, not in every doStep: the
         # master steps the bolt five times per environment step and reads it once.
         self._stale = False
         for name, text in OUTPUTS.items():
             setattr(self, name, 0.0)
-            self.register_variable(Real(name, causality=Fmi2Causality.output,
-                                        description=text, getter=self._getter(name)))
+            self.register_variable(Real(name, causality=Fmi2Causality.output, description=text,
+                                        **_accessors(me, name, _output_getter(me, name))))
 
     def params(self) -> BoltModelParams:
         geometry = JointGeometry(**{name: float(getattr(self, name)) for name in GEOMETRY})
@@ -95,18 +121,19 @@ class BoltExudyn(Fmi2Slave):
         return BoltModelParams(geometry=geometry,
                                **{name: float(getattr(self, name)) for name in PHYSICS})
 
-    def _getter(self, name: str) -> Callable[[], float]:
-        def get() -> float:
-            if self._stale:
-                self._update_outputs()
-            return getattr(self, name)
-
-        return get
+    def _own(self, model: BoltModel) -> BoltModel:
+        """Take ``model``; it becomes spare when this instance is gone."""
+        self.model = model
+        weakref.finalize(self, _spare, model).atexit = False
+        return model
 
     def exit_initialization_mode(self) -> None:
-        self.model = BoltModel(self.params())
+        params = self.params()
+        model = self.model
+        if model is None or model.params != params:
+            model = self._own(_model_for(params))
         pose = BoltPose(*(float(getattr(self, name)) for name in INITIAL))
-        self.model.reset(pose, (float(self.shaft_x_mm), float(self.shaft_y_mm)))
+        model.reset(pose, (float(self.shaft_x_mm), float(self.shaft_y_mm)))
         self._update_outputs()
 
     def do_step(self, current_time: float, step_size: float) -> bool:
@@ -153,7 +180,22 @@ class BoltExudyn(Fmi2Slave):
         model_state = state.pop("__model__", None)
         super()._set_fmu_state(state)
         if model_state is not None:
-            if self.model is None:
-                self.model = BoltModel(self.params())
-            self.model.set_state(model_state)
+            model = self.model or self._own(_model_for(self.params()))
+            model.set_state(model_state)
         self._stale = False  # the restored output values are those of the restored state
+
+
+def _accessors(slave: Any, name: str, getter: Callable[[], float] | None = None
+               ) -> dict[str, Callable[..., Any]]:
+    """Getter and setter of attribute ``name`` of ``slave`` (a weak proxy)."""
+    return {"getter": getter or functools.partial(getattr, slave, name),
+            "setter": functools.partial(setattr, slave, name)}
+
+
+def _output_getter(slave: Any, name: str) -> Callable[[], float]:
+    def get() -> float:
+        if slave._stale:
+            slave._update_outputs()
+        return getattr(slave, name)
+
+    return get

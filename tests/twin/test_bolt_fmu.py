@@ -76,8 +76,46 @@ def test_reset_gives_a_new_episode_without_reextracting(bolt: CoSimFMU) -> None:
     start(bolt, BoltPose(0.0, 0.0, 0.3, 0.0))
     assert bolt.get_real(["s_x_mm"]) == pytest.approx([0.3])
     start(bolt, POSE)
-    np.testing.assert_allclose(fmu_run(bolt, 10), first, rtol=0, atol=1e-12)
+    np.testing.assert_array_equal(fmu_run(bolt, 10), first)
     assert bolt.unzip_dir == unzip and Path(unzip).is_dir()
+
+
+def model_run(pose: BoltPose, steps: int) -> np.ndarray:
+    """``fmu_run`` on a freshly built in-process model."""
+    model = BoltModel(default_params())
+    model.reset(pose)
+    rows = []
+    for k in range(steps):
+        model.advance_to(k * H + H, shaft(k + 1))
+        rows.append([*model.pose(), sum(model.contact_forces_n())])
+    return np.array(rows)
+
+
+def test_resets_hand_the_model_on_and_never_share_a_live_one(
+        fmu_path, monkeypatch: pytest.MonkeyPatch) -> None:  # type: ignore[no-untyped-def]
+    # PythonFMU answers fmi2Reset with a new slave instance; the one that goes hands its
+    # model (and Exudyn system) to the next. Two instances alive at once, reset in turns,
+    # must each still run exactly like a freshly built model.
+    poses = [POSE, BoltPose(-1.0, 0.5, -0.2, 0.1), BoltPose(0.0, 0.0, 0.3, 0.0)]
+    fresh = [model_run(pose, 8) for pose in poses]
+    fmus = [CoSimFMU(fmu_path("BoltExudyn"), name) for name in ("a", "b")]
+    try:
+        for fmu, pose in zip(fmus, poses, strict=False):
+            start(fmu, pose)
+        module = sys.modules["BoltExudyn"]
+        built: list[BoltPose] = []
+        create = module.BoltModel._create
+        monkeypatch.setattr(module.BoltModel, "_create",
+                            lambda self, pose: (built.append(pose), create(self, pose)))
+        for i in range(4):
+            for j, fmu in enumerate(fmus):
+                start(fmu, poses[(i + j) % 3])
+                np.testing.assert_array_equal(fmu_run(fmu, 8), fresh[(i + j) % 3])
+        assert built == []  # every reset reused its instance's model
+    finally:
+        for fmu in fmus:
+            fmu.close()
+    assert 2 <= len(module._SPARE_MODELS) <= module._MAX_SPARE_MODELS
 
 
 def test_fmu_state_restore_continues_the_trajectory(bolt: CoSimFMU) -> None:

@@ -29,9 +29,11 @@ def offset_with_tip_at_wall(theta_xz_deg: float, gap_mm: float = 0.01) -> float:
 
 
 def run_move(pose: BoltPose, move_mm: tuple[float, float], steps: int = 40, ramp: int = 20,
-             **overrides: float) -> tuple[BoltModel, list[BoltPose], float]:
-    """Shaft moves linearly to ``move_mm`` over ``ramp`` steps, then holds."""
-    model = BoltModel(default_params(**overrides))
+             model: BoltModel | None = None, **overrides: float
+             ) -> tuple[BoltModel, list[BoltPose], float]:
+    """Shaft moves linearly to ``move_mm`` over ``ramp`` steps, then holds (a new model
+    unless one is given)."""
+    model = model or BoltModel(default_params(**overrides))
     model.reset(pose)
     poses, pen = [model.pose()], 0.0
     for k in range(1, steps + 1):
@@ -120,6 +122,23 @@ def test_restored_state_continues_the_same_trajectory() -> None:
     # Newmark keeps no state beyond (q, v, a); the restart only re-enters Newton from a new
     # starting iterate, so the two agree to the Newton tolerance (nm and micro-degrees).
     np.testing.assert_allclose(np.array(first), np.array(second), rtol=0, atol=1e-7)
+
+
+@pytest.mark.parametrize("overrides", [{}, {"contact_law": "python"},
+                                       {"weight_moment_every_pose": 1.0}],
+                         ids=["compiled", "python-law", "weight-every-pose"])
+def test_a_reset_model_runs_like_a_fresh_one(overrides: dict[str, object]) -> None:
+    # Later resets move the placed bolt inside the system the first one built (the socket
+    # frame, the counter-moment, the offset the float left): the next episode must be the
+    # one a freshly built model gives, to the last bit.
+    second = BoltPose(-1.5, 0.8, -0.2, 0.15)
+    used, _, _ = run_move(TILTED, STANDARD_MOVE, steps=25, **overrides)  # contact, slip
+    assert used.contact_forces_n()[0] > 0.0
+    used, again, _ = run_move(second, (0.9, -0.5), steps=25, model=used)
+    fresh, poses, _ = run_move(second, (0.9, -0.5), steps=25, **overrides)
+    assert again == poses
+    assert used.outputs() == fresh.outputs()
+    assert used.get_state() == fresh.get_state()
 
 
 def test_infeasible_pose_is_refused() -> None:
