@@ -955,6 +955,8 @@ class BoltModel:
         placement = BoltPose(*state["placement"])
         if self._placement != placement or self._solver is None:
             self.reset(placement, tuple(state["shaft_ref_mm"]))
+        # Placed the same way, the model may have run an episode with another servo start
+        self._shaft_ref_mm = _xy(state["shaft_ref_mm"])
         self.time_s = float(state["time_s"])
         self._shaft1_mm = _xy(state["shaft1_mm"])
         fx, fy = map(float, state["float"])
@@ -972,8 +974,8 @@ class BoltModel:
 
 @functools.lru_cache(maxsize=16)
 def _bolt_inertia(g: JointGeometry) -> Any:
-    """Inertia of the bolt about its body frame (cached: an FMU reset builds a new model,
-    and this costs 0.2 ms of Exudyn's Python utilities)."""
+    """Inertia of the bolt about its body frame (cached: every new model needs it, and it
+    costs 0.2 ms of Exudyn's Python utilities)."""
     r_shank = 0.5 * g.bolt_diameter_mm * MM
     shank = InertiaCylinder(STEEL_DENSITY_KG_M3, g.bolt_length_mm * MM, r_shank, axis=2)
     # Hex head as a cylinder of equal area (same mass, near-identical inertia).

@@ -54,14 +54,16 @@ def cmd_demo(args: argparse.Namespace) -> int:
             raise ValueError(f"demo: --{name} = {getattr(args, name)}: expected an integer "
                              f">= {low}")
     scenario = load_scenario(args.scenario)
+    what = "in-process"
     if args.plant == "fmu":
         from twin.plant import check_plant
 
-        check_plant(scenario, str(args.scenario))  # errors name the scenario file and field
+        # errors name the scenario file and field; a mapping may bind a vendor's FMUs
+        servo, bolt = check_plant(scenario, str(args.scenario))
+        what = f"{servo.fmu_path.name} + {bolt.fmu_path.name} via FMPy"
     env = BoltPostureEnv(scenario, action_type="tree", plant=args.plant)
     controller = geometric_action if args.policy == "geometric" else rule_action
     print(scenario.summary())
-    what = "ServoXY.fmu + BoltExudyn.fmu via FMPy" if args.plant == "fmu" else "in-process"
     print(f"plant: {args.plant} ({what}), policy: {args.policy}, acceptance: "
           f"{scenario.episode.acceptance}")
     successes = 0

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import functools
 import weakref
+from collections import deque
 from collections.abc import Callable
 from dataclasses import fields
 from typing import Any
@@ -68,20 +69,25 @@ OUTPUTS = {
 #: Models of instances that are gone, for the next instance of the same joint. PythonFMU
 #: answers every fmi2Reset with a new slave instance, so without them each episode would
 #: build a new Exudyn system (0.5 ms); a model's ``reset`` gives the same system either way.
-_SPARE_MODELS: list[BoltModel] = []
-_MAX_SPARE_MODELS = 4
+#: A deque, whose append (trimming the oldest), snapshot and remove by identity are each
+#: atomic: a host may run instances in several threads, and the collector may free a slave
+#: (and so call _spare) inside _model_for, where a lock would deadlock.
+_SPARE_MODELS: deque[BoltModel] = deque(maxlen=4)
 
 
 def _model_for(params: BoltModelParams) -> BoltModel:
-    for i, model in enumerate(_SPARE_MODELS):
+    for model in tuple(_SPARE_MODELS):
         if model.params == params:
-            return _SPARE_MODELS.pop(i)
+            try:
+                _SPARE_MODELS.remove(model)  # by identity: BoltModel defines no __eq__
+            except ValueError:  # another thread took it, or it was pushed out meanwhile
+                continue
+            return model
     return BoltModel(params)
 
 
 def _spare(model: BoltModel) -> None:
     _SPARE_MODELS.append(model)
-    del _SPARE_MODELS[:-_MAX_SPARE_MODELS]
 
 
 class BoltExudyn(Fmi2Slave):

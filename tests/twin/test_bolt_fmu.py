@@ -33,9 +33,9 @@ def bolt(fmu_path) -> CoSimFMU:  # type: ignore[no-untyped-def]
     fmu.close()
 
 
-def start(fmu: CoSimFMU, pose: BoltPose) -> None:
-    params = dict(zip(("theta_xz0_deg", "theta_yz0_deg", "s_x0_mm", "s_y0_mm"), pose,
-                      strict=True))
+def start(fmu: CoSimFMU, pose: BoltPose, joint: dict[str, float] | None = None) -> None:
+    params = {**dict(zip(("theta_xz0_deg", "theta_yz0_deg", "s_x0_mm", "s_y0_mm"), pose,
+                         strict=True)), **(joint or {})}
     if fmu.instantiated:
         fmu.reset()
     else:
@@ -80,9 +80,13 @@ def test_reset_gives_a_new_episode_without_reextracting(bolt: CoSimFMU) -> None:
     assert bolt.unzip_dir == unzip and Path(unzip).is_dir()
 
 
-def model_run(pose: BoltPose, steps: int) -> np.ndarray:
+#: A second joint model for the FMUs' parameters (the spare models are kept per parameters).
+SOFT = {"socket_stiffness_n_per_mm": 150.0, "friction_wall": 0.3}
+
+
+def model_run(pose: BoltPose, steps: int, **overrides: float) -> np.ndarray:
     """``fmu_run`` on a freshly built in-process model."""
-    model = BoltModel(default_params())
+    model = BoltModel(default_params(**overrides))
     model.reset(pose)
     rows = []
     for k in range(steps):
@@ -91,31 +95,56 @@ def model_run(pose: BoltPose, steps: int) -> np.ndarray:
     return np.array(rows)
 
 
+def lockstep_run(fmus: list[CoSimFMU], steps: int) -> list[np.ndarray]:
+    """``fmu_run`` of several FMUs at once, one communication step of each in turn."""
+    rows: list[list[list[float]]] = [[] for _ in fmus]
+    for k in range(steps):
+        for fmu, out in zip(fmus, rows, strict=True):
+            fmu.set_real(["shaft_x_mm", "shaft_y_mm"], shaft(k + 1))
+            fmu.do_step(k * H, H)
+            out.append(fmu.get_real(list(OUTPUTS)))
+    return [np.array(r) for r in rows]
+
+
 def test_resets_hand_the_model_on_and_never_share_a_live_one(
         fmu_path, monkeypatch: pytest.MonkeyPatch) -> None:  # type: ignore[no-untyped-def]
     # PythonFMU answers fmi2Reset with a new slave instance; the one that goes hands its
-    # model (and Exudyn system) to the next. Two instances alive at once, reset in turns,
+    # model (and Exudyn system) to the next instance of the same joint. Two instances
+    # alive at once, stepped in turns, reset in turns and switching between two joints,
     # must each still run exactly like a freshly built model.
     poses = [POSE, BoltPose(-1.0, 0.5, -0.2, 0.1), BoltPose(0.0, 0.0, 0.3, 0.0)]
-    fresh = [model_run(pose, 8) for pose in poses]
+    joints: list[dict[str, float]] = [{}, SOFT]
+    fresh = {(i, j): model_run(pose, 8, **joint) for i, pose in enumerate(poses)
+             for j, joint in enumerate(joints)}
+    assert not np.array_equal(fresh[0, 0], fresh[0, 1])  # the joints differ in the run
     fmus = [CoSimFMU(fmu_path("BoltExudyn"), name) for name in ("a", "b")]
+    module = sys.modules.get("BoltExudyn")
+    built: list[BoltPose] = []
+
+    joint_pairs = [(0, 0), (0, 1), (1, 1), (1, 0)]  # the same joint at once, and not
+
+    def run_round(r: int) -> None:
+        episodes = [((r + f) % 3, joint_pairs[r % 4][f]) for f in range(len(fmus))]
+        for fmu, (i, j) in zip(fmus, episodes, strict=True):
+            start(fmu, poses[i], joints[j])
+        runs = lockstep_run(fmus, 8)
+        for run, (i, j) in zip(runs, episodes, strict=True):
+            np.testing.assert_array_equal(run, fresh[i, j])
+
     try:
-        for fmu, pose in zip(fmus, poses, strict=False):
-            start(fmu, pose)
+        for r in range(8):  # every pair of joints: spares enough exist after
+            run_round(r)
         module = sys.modules["BoltExudyn"]
-        built: list[BoltPose] = []
         create = module.BoltModel._create
         monkeypatch.setattr(module.BoltModel, "_create",
                             lambda self, pose: (built.append(pose), create(self, pose)))
-        for i in range(4):
-            for j, fmu in enumerate(fmus):
-                start(fmu, poses[(i + j) % 3])
-                np.testing.assert_array_equal(fmu_run(fmu, 8), fresh[(i + j) % 3])
-        assert built == []  # every reset reused its instance's model
+        for r in range(8, 16):
+            run_round(r)
+        assert built == []  # every reset reused a model of its joint
     finally:
         for fmu in fmus:
             fmu.close()
-    assert 2 <= len(module._SPARE_MODELS) <= module._MAX_SPARE_MODELS
+    assert 2 <= len(module._SPARE_MODELS) <= module._SPARE_MODELS.maxlen
 
 
 def test_fmu_state_restore_continues_the_trajectory(bolt: CoSimFMU) -> None:

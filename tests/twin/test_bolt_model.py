@@ -134,11 +134,33 @@ def test_a_reset_model_runs_like_a_fresh_one(overrides: dict[str, object]) -> No
     second = BoltPose(-1.5, 0.8, -0.2, 0.15)
     used, _, _ = run_move(TILTED, STANDARD_MOVE, steps=25, **overrides)  # contact, slip
     assert used.contact_forces_n()[0] > 0.0
+    # A restore writes the system's initial configuration, which the reset must rebuild.
+    used.set_state(used.get_state())
+    used.advance_to(26 * H, STANDARD_MOVE)
     used, again, _ = run_move(second, (0.9, -0.5), steps=25, model=used)
     fresh, poses, _ = run_move(second, (0.9, -0.5), steps=25, **overrides)
     assert again == poses
     assert used.outputs() == fresh.outputs()
     assert used.get_state() == fresh.get_state()
+
+
+def test_a_restored_state_continues_whatever_the_model_ran_before() -> None:
+    # Restoring into a model placed the same way skips its reset: the shaft reference of
+    # the episode in between (here the servo at 0.4 mm) must not stay.
+    model = BoltModel(default_params())
+    model.reset(TILTED)
+    for k in range(1, 11):
+        model.advance_to(k * H, (-0.1 * k, 0.0))
+    saved = model.get_state()
+    model.reset(TILTED, (0.4, 0.0))
+    model.advance_to(H, (0.4, 0.0))
+    model.set_state(saved)
+    fresh = BoltModel(default_params())
+    fresh.set_state(saved)
+    for m in (model, fresh):
+        m.advance_to(15 * H, (-1.5, 0.0))
+    assert model.pose() == fresh.pose()
+    assert model.get_state() == fresh.get_state()
 
 
 def test_infeasible_pose_is_refused() -> None:

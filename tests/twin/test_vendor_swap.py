@@ -57,6 +57,12 @@ def test_inspect_fmu_with_the_vendor_mapping(fmu_dir: Path,
     assert "FMI 3.0" in out and "axis1.target_m (scale 0.001)" in out
 
 
+def test_the_demo_names_the_fmus_the_mapping_binds(fmu_dir: Path,
+                                                   capsys: pytest.CaptureFixture[str]) -> None:
+    assert cli(["demo", "--scenario", str(VENDOR), "--episodes", "1", "--plant", "fmu"]) == 0
+    assert "plant: fmu (VendorServo.fmu + BoltExudyn.fmu via FMPy)" in capsys.readouterr().out
+
+
 class FaultyPlantEnv(BoltPostureEnv):
     """The twin with the Faulty FMU co-stepped alongside: its faults hit the episode."""
 
