@@ -71,12 +71,20 @@ OUTPUTS = {
 #: build a new Exudyn system (0.5 ms); a model's ``reset`` gives the same system either way.
 #: A deque, whose append (trimming the oldest), snapshot and remove by identity are each
 #: atomic: a host may run instances in several threads, and the collector may free a slave
-#: (and so call _spare) inside _model_for, where a lock would deadlock.
+#: (and so call _spare) inside _model_for, where a plain lock would deadlock.
 _SPARE_MODELS: deque[BoltModel] = deque(maxlen=4)
 
 
+def _spares() -> tuple[BoltModel, ...]:
+    while True:
+        try:
+            return tuple(_SPARE_MODELS)
+        except RuntimeError:  # a finalizer added a spare while the tuple was being built
+            continue
+
+
 def _model_for(params: BoltModelParams) -> BoltModel:
-    for model in tuple(_SPARE_MODELS):
+    for model in _spares():
         if model.params == params:
             try:
                 _SPARE_MODELS.remove(model)  # by identity: BoltModel defines no __eq__
@@ -133,11 +141,15 @@ class BoltExudyn(Fmi2Slave):
         weakref.finalize(self, _spare, model).atexit = False
         return model
 
+    def _model_of(self, params: BoltModelParams) -> BoltModel:
+        """This instance's model if it is of ``params``' joint, else one that is (the one
+        it had becomes spare when this instance is gone, never while it lives)."""
+        if self.model is not None and self.model.params == params:
+            return self.model
+        return self._own(_model_for(params))
+
     def exit_initialization_mode(self) -> None:
-        params = self.params()
-        model = self.model
-        if model is None or model.params != params:
-            model = self._own(_model_for(params))
+        model = self._model_of(self.params())
         pose = BoltPose(*(float(getattr(self, name)) for name in INITIAL))
         model.reset(pose, (float(self.shaft_x_mm), float(self.shaft_y_mm)))
         self._update_outputs()
@@ -186,8 +198,8 @@ class BoltExudyn(Fmi2Slave):
         model_state = state.pop("__model__", None)
         super()._set_fmu_state(state)
         if model_state is not None:
-            model = self.model or self._own(_model_for(self.params()))
-            model.set_state(model_state)
+            # the restored joint's model, which need not be the one this instance ran
+            self._model_of(self.params()).set_state(model_state)
         self._stale = False  # the restored output values are those of the restored state
 
 

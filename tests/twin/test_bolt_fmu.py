@@ -170,6 +170,16 @@ def test_fmu_state_restore_continues_the_trajectory(bolt: CoSimFMU) -> None:
     np.testing.assert_allclose(runs[0], runs[1], rtol=0, atol=1e-7)
 
 
+def test_a_state_restores_its_joint_into_an_instance_of_another(bolt: CoSimFMU) -> None:
+    start(bolt, POSE, SOFT)
+    fmu_run(bolt, 5)
+    saved = bolt.get_state()
+    start(bolt, POSE)  # the default joint: the instance's model is now another
+    fmu_run(bolt, 3)
+    bolt.set_state(saved)
+    np.testing.assert_array_equal(fmu_run(bolt, 5, k0=5), model_run(POSE, 10, **SOFT)[5:])
+
+
 FRESH_RUN = """
 import sys
 import numpy as np
