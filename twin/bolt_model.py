@@ -590,10 +590,12 @@ class BoltModel:
     def _build(self, pose: BoltPose) -> None:
         """The multibody system for ``pose``: built on the first reset; later resets move
         the placed bolt in it (0.1 instead of 0.5 ms), which gives the same system."""
+        placed = self._placed(pose)
         if self._handles is None:
-            self._create(pose)
+            self._create(placed)
         else:
-            self._move(pose)
+            self._move(placed)
+        self._axis0 = [float(v) for v in placed.rot[:, 2]]
 
     def _placed(self, pose: BoltPose) -> _Placed:
         """Everything in the system that depends on the placed pose."""
@@ -616,12 +618,11 @@ class BoltModel:
         # pose, which is no weight and no counter-load at all.
         return 0.0 if self.params.weight_moment_every_pose else GRAVITY_M_S2
 
-    def _create(self, pose: BoltPose) -> None:
+    def _create(self, placed: _Placed) -> None:
         p, g = self.params, self.geometry
         self._sc = exu.SystemContainer()
         mbs = self._sc.AddSystem()
         self._mbs = mbs
-        placed = self._placed(pose)
         inertia = self._inertia()
         mass = inertia.Mass()
         info = mbs.CreateRigidBody(inertia=inertia, referencePosition=placed.face.tolist(),
@@ -662,16 +663,14 @@ class BoltModel:
         socket_rot_k = p.socket_rot_stiffness_nmm_per_deg * 1e-3 * 180.0 / math.pi
         self._play_rad = math.radians(p.socket_angular_play_deg)
         self._slip_rad = p.socket_slip_moment_nmm * 1e-3 / socket_rot_k  # elastic range
-        self._axis0 = [float(v) for v in placed.rot[:, 2]]
 
-    def _move(self, pose: BoltPose) -> None:
-        """Place the bolt of the built system in ``pose``: the node's reference (as
+    def _move(self, placed: _Placed) -> None:
+        """Place the bolt of the built system as ``placed``: the node's reference (as
         ``CreateRigidBody`` computes it), the socket's frame, the counter-moment, and the
         socket offset the last episode's pre-steps left (the initial accelerations read
         it)."""
         mbs, h = self._mbs, self._handles
         assert h is not None
-        placed = self._placed(pose)
         # The bolt starts at rest (zero initial velocities, kept from the build).
         rot_params = list(RotationMatrix2RotXYZ(placed.rot.tolist()))
         mbs.SetNodeParameter(h.node, "referenceCoordinates", placed.face.tolist() + rot_params)
@@ -682,7 +681,6 @@ class BoltModel:
         self._ref[:] = [float(v) for v in mbs.GetNodeParameter(h.node, "referenceCoordinates")]
         if self._compiled is not None:
             self._compiled.set_reference(self._ref)
-        self._axis0 = [float(v) for v in placed.rot[:, 2]]
 
     def _socket_stiffness(self) -> np.ndarray:
         p = self.params

@@ -119,7 +119,7 @@ def test_resets_hand_the_model_on_and_never_share_a_live_one(
     assert not np.array_equal(fresh[0, 0], fresh[0, 1])  # the joints differ in the run
     fmus = [CoSimFMU(fmu_path("BoltExudyn"), name) for name in ("a", "b")]
     module = sys.modules.get("BoltExudyn")
-    built: list[BoltPose] = []
+    built: list[object] = []  # what each system build placed
 
     joint_pairs = [(0, 0), (0, 1), (1, 1), (1, 0)]  # the same joint at once, and not
 
@@ -137,7 +137,7 @@ def test_resets_hand_the_model_on_and_never_share_a_live_one(
         module = sys.modules["BoltExudyn"]
         create = module.BoltModel._create
         monkeypatch.setattr(module.BoltModel, "_create",
-                            lambda self, pose: (built.append(pose), create(self, pose)))
+                            lambda self, placed: (built.append(placed), create(self, placed)))
         for r in range(8, 16):
             run_round(r)
         assert built == []  # every reset reused a model of its joint
