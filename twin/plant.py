@@ -106,8 +106,11 @@ class InProcessPlant:
     def step(self, shaft_set_mm: tuple[float, float]) -> PlantOutputs:
         for _ in range(self.n):
             self.servo.step(self.h, *shaft_set_mm)
+            # t_k + h, as the master hands the FMU t_k and h (not (k + 1) * h, which rounds
+            # differently for some k: the two plants would then part at the last bit)
+            t = self.k * self.h
             self.k += 1
-            self.bolt.advance_to(self.k * self.h, (self.servo.x_mm, self.servo.y_mm))
+            self.bolt.advance_to(t + self.h, (self.servo.x_mm, self.servo.y_mm))
         return self._outputs()
 
     def _outputs(self) -> PlantOutputs:

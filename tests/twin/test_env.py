@@ -78,23 +78,35 @@ def test_same_seed_same_trajectory(fmu_env: BoltPostureEnv) -> None:
     assert not np.array_equal(a[0], c[0])
 
 
-def test_fmu_plant_equals_in_process_plant(fmu_env: BoltPostureEnv) -> None:
+def whole_episode(env: BoltPostureEnv, seed: int, policy: str) -> list[tuple[object, ...]]:
+    """Every step's observation, reward, ends and info of one episode: the geometric
+    controller, or uniform random tree actions (hard pushes into the wall)."""
+    obs, _ = env.reset(seed=seed)
+    env.action_space.seed(seed)
+    steps: list[tuple[object, ...]] = []
+    while True:
+        action = (geometric_action(env.layout.best_estimate(obs), env.layout.context(obs))
+                  if policy == "geometric" else env.action_space.sample())
+        obs, reward, term, trunc, info = env.step(action)
+        steps.append((obs.tolist(), reward, term, trunc, tuple(info["pose"]),
+                      tuple(info["shaft_mm"]), info["wall_force_n"], info.get("failure")))
+        if term or trunc:
+            return steps
+
+
+@pytest.mark.parametrize(("policy", "seeds"), [("geometric", (0, 1)), ("random", (0, 1, 2))])
+def test_fmu_plant_equals_in_process_plant(fmu_env: BoltPostureEnv, policy: str,
+                                           seeds: tuple[int, ...]) -> None:
+    """The C servo FMU and the bolt FMU through the master give the in-process servo
+    reference and bolt model's episodes to the bit. Random pushes make contact amplify any
+    last-bit difference (the plant handing the bolt (k + 1) h instead of the master's
+    t_k + h diverged within a few steps), so equality is asserted, not a tolerance."""
     inproc = BoltPostureEnv(action_type="tree", plant="inprocess")
-    for seed in (0, 1):
-        obs_f, _ = fmu_env.reset(seed=seed)
-        inproc.reset(seed=seed)
-        for _ in range(12):
-            action = geometric_action(fmu_env.layout.best_estimate(obs_f),
-                                      fmu_env.layout.context(obs_f))
-            obs_f, _, term_f, trunc_f, info_f = fmu_env.step(action)
-            _, _, term_i, trunc_i, info_i = inproc.step(action)
-            # Servo: C FMU vs its Python reference; bolt: same model via FMI or not.
-            np.testing.assert_allclose(info_f["pose"], info_i["pose"], rtol=0, atol=1e-7)
-            np.testing.assert_allclose(info_f["shaft_mm"], info_i["shaft_mm"], atol=1e-9)
-            assert (term_f, trunc_f) == (term_i, trunc_i)
-            if term_f or trunc_f:
-                break
-    inproc.close()
+    try:
+        for seed in seeds:
+            assert whole_episode(fmu_env, seed, policy) == whole_episode(inproc, seed, policy)
+    finally:
+        inproc.close()
 
 
 # --------------------------------------------------------------------------- actions
@@ -268,12 +280,14 @@ def test_averaged_frames_cut_the_noise_by_their_square_root(frames: int) -> None
 
 
 #: Vision frames of the default env, seed 11, geometric controller, as recorded at commit
-#: 464dc7c (before ``frames_averaged`` existed).
+#: 464dc7c (before ``frames_averaged`` existed) on the FMU plant. (The in-process plant
+#: recorded them until it was made equal to the FMU plant to the bit: its last two frames
+#: then differed in the last digits.)
 FRAMES_SEED_11 = [
     (0.9786464725175441, -0.0014252942876071678, 0.4195819094385427, -0.00816625972475634),
     (0.9656615759917119, 0.03355470892065953, -0.26896707146380877, -0.05922774661301144),
-    (-0.07594938624476828, 0.10441559718070069, -0.6593935456713517, 0.025658575546801992),
-    (0.09588399786413723, 0.10911505174499261, -0.0803450642221852, 0.0365879610932304)]
+    (-0.07594938624477406, 0.10441559718068569, -0.6593935456713521, 0.025658575546802013),
+    (0.09588399786413246, 0.10911505174497858, -0.08034506422218511, 0.0365879610932304)]
 
 
 def test_one_frame_keeps_the_episodes_of_before() -> None:
