@@ -620,11 +620,13 @@ def plan_evaluation(cfg: EvalConfig) -> EvalPlan:
     """Check the inputs, prepare ``cfg.out`` and find the tasks left to play."""
     _check_config(cfg)
     files = resolve_scenarios(cfg.scenarios)
-    if cfg.plant == "fmu":
-        from twin.plant import check_plant
+    from twin.plant import check_in_process, check_plant
 
-        for f in files:  # FMUs and mapping files, before any worker starts or file is written
+    for f in files:  # FMUs and mapping files, before any worker starts or file is written
+        if cfg.plant == "fmu":
             check_plant(f.scenario, str(f.path))
+        else:
+            check_in_process(f.scenario, str(f.path))
     policies = policy_keys(cfg.policies)
     for spec in policies:
         load_policy(spec)  # a bad --policy fails here, not in every worker

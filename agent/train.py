@@ -365,6 +365,14 @@ def train(scenario_path: str | os.PathLike[str] | Sequence[str | os.PathLike[str
     paths = _scenario_paths(scenario_path)
     scenarios = [_with_episode(load_scenario(p), algo.reward, acceptance, algo.move_cost)
                  for p in paths]
+    if env_factory is None:  # every scenario's plant now, not in a worker when it is drawn
+        from twin.plant import check_in_process, check_plant
+
+        for file, checked in zip(paths, scenarios, strict=True):
+            if plant == "fmu":
+                check_plant(checked, str(file))
+            else:
+                check_in_process(checked, str(file))
     algo = _scaled_ppo(algo, num_envs, num_steps, total_steps, seed)
     label = scenarios[0].name if len(scenarios) == 1 else "library"
     run_dir = Path(run_dir or Path("runs") / f"{label}-{algo.name}-s{seed}")

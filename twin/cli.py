@@ -55,12 +55,14 @@ def cmd_demo(args: argparse.Namespace) -> int:
                              f">= {low}")
     scenario = load_scenario(args.scenario)
     what = "in-process"
-    if args.plant == "fmu":
-        from twin.plant import check_plant
+    from twin.plant import check_in_process, check_plant
 
-        # errors name the scenario file and field; a mapping may bind a vendor's FMUs
+    # errors name the scenario file and field; a mapping may bind a vendor's FMUs
+    if args.plant == "fmu":
         servo, bolt = check_plant(scenario, str(args.scenario))
         what = f"{servo.fmu_path.name} + {bolt.fmu_path.name} via FMPy"
+    else:
+        check_in_process(scenario, str(args.scenario))
     env = BoltPostureEnv(scenario, action_type="tree", plant=args.plant)
     controller = geometric_action if args.policy == "geometric" else rule_action
     print(scenario.summary())

@@ -85,7 +85,7 @@ from twin.estimator import PoseEstimator
 from twin.fmu import FMUError
 from twin.kinematics import Pose
 from twin.observation import OBS_BOUND, JointContext, ObservationLayout
-from twin.plant import FmuPlant, InProcessPlant, Plant, PlantOutputs
+from twin.plant import FmuPlant, InProcessPlant, Plant, PlantOutputs, check_in_process
 from twin.rewards import Normalisation, RewardFn, get_reward
 from twin.scenario import Scenario, load_default_scenario, load_scenario
 from twin.travel import plan_rotation
@@ -170,6 +170,9 @@ class BoltPostureEnv(gym.Env[np.ndarray, Any]):
             raise ValueError("BoltPostureEnv: expected at least one scenario")
         scenarios = [load_scenario(s) if isinstance(s, str) else (s or load_default_scenario())
                      for s in specs]
+        if plant == "inprocess":  # every one now: plants are built when a scenario is drawn
+            for s in scenarios:
+                check_in_process(s)
         self._joints = [_Joint(s, joint_context(s), get_reward(s.episode.reward),
                                Normalisation.from_name(s.episode.reward_normalisation,
                                                        s.geometry())) for s in scenarios]

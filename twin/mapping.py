@@ -14,6 +14,8 @@ without code changes::
       x_mm: {variable: axis1.actual_m, scale: 1000.0}      # ours = scale * FMU value
       y_mm: {variable: axis2.actual_m, scale: 1000.0}
     parameters: {gain_1_s: 200.0}          # FMU parameters, set before initialisation
+                                           # (an FMU with the shipped FMU's parameters
+                                           # gets the scenario's: twin.plant.role_parameters)
     communication_step_s: 0.01             # optional: must equal the scenario's step
 
 ``check_binding`` validates everything before a run: the file, FMI version and

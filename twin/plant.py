@@ -81,10 +81,25 @@ def model_params(scenario: Scenario) -> BoltModelParams:
         washer_stiffness_n_per_mm=jt.washer_stiffness_n_per_mm)
 
 
+def check_in_process(scenario: Scenario, source: str | None = None) -> None:
+    """A scenario that binds an FMU (``plant.servo_fmu`` or ``plant.bolt_fmu`` other than
+    ``default``) is a ``ScenarioError`` naming ``source`` (default: its file) and the field:
+    the in-process plant would run the twin's own model in its place, silently."""
+    for role in ("servo", "bolt"):
+        spec = getattr(scenario.plant, f"{role}_fmu")
+        if spec != "default":
+            expected = ("the in-process plant runs the twin's own servo and bolt models, not "
+                        "an FMU the scenario binds: use the FMU plant (--plant fmu)")
+            raise ScenarioError(f"{source or scenario.source_name}: plant.{role}_fmu = "
+                                f"{spec!r}: {expected}", field=("plant", f"{role}_fmu"),
+                                value=spec, expected=expected)
+
+
 class InProcessPlant:
     """Servo reference model and Exudyn bolt model called directly (no FMI)."""
 
     def __init__(self, scenario: Scenario) -> None:
+        check_in_process(scenario)
         self.scenario = scenario
         self.h = scenario.plant.communication_step_s
         self.n = scenario.communication_steps_per_env_step
@@ -138,6 +153,49 @@ def bolt_parameters(scenario: Scenario) -> dict[str, float]:
     return values
 
 
+#: Where the twin takes each shipped servo parameter from (the scenario's field).
+SERVO_FIELDS = {"kp_per_s": "station.servo_kp_per_s", "v_max_mm_s": "station.servo_v_max_mm_s",
+                "a_max_mm_s2": "station.servo_a_max_mm_s2",
+                "substep_s": "station.servo_substep_s", "x0_mm": "fixed by the twin",
+                "y0_mm": "fixed by the twin"}
+
+
+def role_parameters(binding: Binding, scenario: Scenario, fmu: CoSimFMU) -> dict[str, float]:
+    """The fixed parameters the servo or bolt FMU of ``binding`` is given.
+
+    The shipped FMUs, and any FMU that declares their parameters (the shipped one bound by
+    a mapping file, a rebuild of it), get the scenario's: the station's servo
+    (``station.servo_*``) or the joint and socket, which the env's joint model and
+    observation read too; a mapping may repeat those values but not contradict them. An
+    FMU that declares none of them (a vendor's, its own names and units) gets the
+    mapping's parameters alone. Raises ``MappingError`` naming the mapping file (or the
+    FMU) on a contradiction, or for an FMU that declares only some of them.
+    """
+    own = servo_parameters(scenario) if binding.role == "servo" else bolt_parameters(scenario)
+    declared = {v.name for v in fmu.model_description.modelVariables
+                if v.causality == "parameter"}
+    shared = own.keys() & declared
+    if not shared and binding.source != f"<default {binding.role}>":
+        return dict(binding.parameters)  # a vendor FMU: its mapping decides
+    missing = sorted(own.keys() - declared)
+    if missing:  # the twin would set what it does not have, or leave half the joint unset
+        raise MappingError(
+            f"{binding.source}: {fmu.path.name} declares {len(shared)} of the "
+            f"{len(own)} parameters of the shipped {binding.role} FMU, not "
+            f"{', '.join(missing[:4])}{' ...' if len(missing) > 4 else ''}: expected all "
+            "of them (the twin sets them from the scenario) or none (bind it by a mapping "
+            "file that sets its own)")
+    for name, value in binding.parameters.items():
+        if name in own and value != own[name]:
+            where = (SERVO_FIELDS[name] if binding.role == "servo"
+                     else "from the scenario's joint and station")
+            raise MappingError(
+                f"{binding.source}: parameters.{name} = {value!r}: the twin gives "
+                f"{fmu.path.name} {name} = {own[name]!r} ({where}); drop it from the mapping "
+                "or make the two agree")
+    return {**binding.parameters, **own}
+
+
 def fmu_dir() -> Path:
     """Folder of the built FMUs (``BOLTTWIN_FMU_DIR`` overrides ``build/fmus``)."""
     return Path(os.environ.get("BOLTTWIN_FMU_DIR", DEFAULT_FMU_DIR))
@@ -148,7 +206,8 @@ def check_plant(scenario: Scenario, source: str = "<scenario>") -> tuple[Binding
 
     Each role's ``plant.*_fmu`` is resolved (``default``, a ``.fmu``, a mapping file) and
     ``check_binding`` opens its FMU: file, FMI version, co-simulation, platform binary,
-    every mapped variable, parameter ranges, communication step, ``fmpy validate``. Any
+    every mapped variable, parameter ranges, communication step, ``fmpy validate``, and
+    the parameters the twin gives it against the mapping's (``role_parameters``). Any
     problem is a ``ScenarioError`` naming ``source`` (the scenario file) and the field,
     followed by the problem (which names the mapping file where there is one).
     """
@@ -160,7 +219,15 @@ def check_plant(scenario: Scenario, source: str = "<scenario>") -> tuple[Binding
             if spec == "default" and not binding.fmu_path.exists():
                 raise MappingError(f"{binding.fmu_path}: the shipped FMU is not built; expected "
                                    "it there: run `make fmus` (or set BOLTTWIN_FMU_DIR)")
-            check_binding(binding, communication_step_s=scenario.plant.communication_step_s)
+            step = scenario.plant.communication_step_s
+            if not binding.fmu_path.exists():
+                check_binding(binding, communication_step_s=step)  # names the missing file
+            fmu = open_fmu(binding)
+            try:
+                check_binding(binding, fmu, communication_step_s=step)
+                role_parameters(binding, scenario, fmu)  # a mapping may contradict it
+            finally:
+                fmu.close()
         except (MappingError, FMUError) as err:
             text = str(err).removeprefix(f"<default {role}>: ")  # a .fmu: no mapping to name
             raise ScenarioError(f"{source}: plant.{role}_fmu = {spec!r}: {text}",
@@ -201,12 +268,12 @@ class FmuPlant:
                 check_binding(binding, components[binding.role], pl.communication_step_s)
             self.sim = CoSimulation(components, self._connections(), pl.communication_step_s,
                                     order=[b.role for b in bindings])
+            self._servo_params = self._servo_parameters()
+            self._bolt_params = self._bolt_parameters()
         except BaseException:
             for fmu in components.values():
                 fmu.close()
             raise
-        self._servo_params = self._servo_parameters()
-        self._bolt_params = self._bolt_parameters()
         self._set = [self.servo.inputs[name] for name in ROLE_INPUTS["servo"]]
         self._bolt_out = [(name, self.bolt.outputs.get(name)) for name in ROLE_OUTPUTS["bolt"]]
         self._servo_out = [self.servo.outputs[name] for name in ROLE_OUTPUTS["servo"]]
@@ -231,18 +298,14 @@ class FmuPlant:
                 for src, a, out, dst, b, inp in links]
 
     def _servo_parameters(self) -> dict[str, float]:
-        if not self.servo.source.startswith("<default"):  # a vendor FMU: its mapping decides
-            return dict(self.servo.parameters)
-        return servo_parameters(self.scenario)
+        return role_parameters(self.servo, self.scenario, self.sim.components["servo"])
 
     def _bolt_parameters(self) -> dict[str, float]:
-        if not self.bolt.source.startswith("<default"):
-            return {}
-        return bolt_parameters(self.scenario)
+        return role_parameters(self.bolt, self.scenario, self.sim.components["bolt"])
 
     def reset(self, pose: BoltPose) -> PlantOutputs:
         episode = dict(zip(EPISODE_POSE_PARAMETERS, pose, strict=True))
-        bolt = dict(self._bolt_params, **self.bolt.fmu_parameters(episode))
+        bolt = {**self.bolt.fmu_parameters(episode), **self._bolt_params}
         params = {"servo": self._servo_params, "bolt": bolt}
         if self.controller is not None:
             params["controller"] = self.controller.fmu_parameters(self._controller_params)

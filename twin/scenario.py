@@ -48,6 +48,12 @@ MAX_DRAWS = 10_000
 STEP_MULTIPLE_RTOL = 1e-9
 #: Upper bound of ``episode.max_steps`` (500 s simulated at the default 0.05 s step).
 MAX_EPISODE_STEPS = 10_000
+#: Lower bound of ``station.servo_substep_s`` (a 1 MHz servo loop; finer ones only cost time:
+#: the Python reference servo steps every sub-step) ...
+MIN_SERVO_SUBSTEP_S = 1e-6
+#: ... and at most this many servo sub-steps per communication step (about 0.5 s of the
+#: Python servo's time; the C FMU refuses more than 1e9).
+MAX_SERVO_SUBSTEPS = 100_000
 #: Upper bound of ``sensing.frames_averaged`` (a second of a 1 kHz camera per move).
 MAX_FRAMES_AVERAGED = 1000
 #: Pose tables: at most this many bytes (50 MB) and rows; larger files are refused unread.
@@ -192,8 +198,8 @@ class StationConfig(_Section):
     """Servo stage acceleration limit per axis."""
     servo_kp_per_s: float = Field(200.0, gt=0)
     """Proportional gain of the servo position loop (velocity command per position error)."""
-    servo_substep_s: float = Field(5e-4, gt=0)
-    """Internal integration sub-step of the servo model."""
+    servo_substep_s: float = Field(5e-4, ge=MIN_SERVO_SUBSTEP_S)
+    """Internal integration sub-step of the servo model (at least 1 us)."""
 
 
 def _draw_uniform(rng: np.random.Generator, cfg: InitialPoseConfig) -> np.ndarray:
@@ -467,6 +473,7 @@ class Scenario(_Section):
     """A complete scenario; every section defaults to the default scenario's values."""
 
     _source_dir: Path | None = PrivateAttr(default=None)
+    _source_file: str | None = PrivateAttr(default=None)
     _pose_table: np.ndarray | None = PrivateAttr(default=None)
 
     name: str = Field(min_length=1)
@@ -516,6 +523,12 @@ class Scenario(_Section):
                 f"expected rotation_model: contact to plan with (the "
                 f"{self.episode.rotation_model} model has no joint model); set it false")
         step, comm = self.episode.step_time_s, self.plant.communication_step_s
+        substep = self.station.servo_substep_s
+        if comm / substep > MAX_SERVO_SUBSTEPS:
+            raise ScenarioError.for_field(
+                ("station", "servo_substep_s"), substep,
+                f"expected at most {MAX_SERVO_SUBSTEPS} servo sub-steps per "
+                f"plant.communication_step_s = {comm!r} s (it gives {comm / substep:.4g})")
         ratio = step / comm
         if round(ratio) < 1 or abs(ratio - round(ratio)) > STEP_MULTIPLE_RTOL * ratio:
             raise ScenarioError.for_field(
@@ -558,6 +571,11 @@ class Scenario(_Section):
     def source_dir(self) -> Path:
         """Folder of the scenario file (the working directory for in-memory scenarios)."""
         return self._source_dir or Path.cwd()
+
+    @property
+    def source_name(self) -> str:
+        """The scenario file as it was given, for error messages ("<scenario>" in memory)."""
+        return self._source_file or "<scenario>"
 
     def geometry(self) -> JointGeometry:
         """The joint geometry (``joint.geometry()``)."""
@@ -697,9 +715,11 @@ def parse_scenario(data: object, source: str = "<scenario>") -> Scenario:
         raise ScenarioError(f"{source}: top level is {what}; expected a mapping with the "
                             f"fields: {', '.join(Scenario.model_fields)}")
     try:
-        return Scenario.model_validate(data)
+        scenario = Scenario.model_validate(data)
     except ValidationError as exc:
         raise ScenarioError(_validation_message(source, exc)) from None
+    scenario._source_file = source if source != "<scenario>" else None
+    return scenario
 
 
 def load_scenario(path: str | os.PathLike[str]) -> Scenario:

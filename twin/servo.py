@@ -57,7 +57,11 @@ class ServoXY:
             raise ValueError(f"servo setpoint ({x_set_mm}, {y_set_mm}) is not finite")
         if not h > 0.0:
             raise ValueError(f"servo step h = {h} must be positive")
-        n = max(1, math.ceil(h / self.substep_s * (1.0 - 1e-12)))
+        ratio = h / self.substep_s
+        if ratio > 1e9:  # as the C FMU refuses (a loop of 1e9 sub-steps would seem to hang)
+            raise ValueError(f"servo step h = {h} needs more than 1e9 sub-steps of "
+                             f"{self.substep_s} s")
+        n = max(1, math.ceil(ratio * (1.0 - 1e-12)))
         dt = h / n
         self.x_mm, self.vx_mm_s = self._axis(x_set_mm, self.x_mm, self.vx_mm_s, n, dt)
         self.y_mm, self.vy_mm_s = self._axis(y_set_mm, self.y_mm, self.vy_mm_s, n, dt)

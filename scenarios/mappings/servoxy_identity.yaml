@@ -8,6 +8,9 @@ inputs:
 outputs:
   x_mm: {variable: x_mm, scale: 1.0}
   y_mm: {variable: y_mm, scale: 1.0}
+# ServoXY declares the shipped servo's parameters, so the twin sets them from the scenario's
+# station.servo_*: these repeat the default station's, and a value that differs is an
+# error. Your own FMU gets the parameters listed here, in its own names and units.
 parameters:
   kp_per_s: 200.0
   v_max_mm_s: 20.0

@@ -20,6 +20,7 @@ from fmpy.fmi2 import FMU2Slave
 from fmpy.validation import validate_fmu
 
 from twin.fmu import CoSimFMU, FMUCallFailed
+from twin.servo import ServoXY
 
 KP, V_MAX, A_MAX, SUBSTEP = 60.0, 20.0, 500.0, 1e-4  # the FMU's defaults
 OUTPUTS = ("x_mm", "y_mm", "vx_mm_s", "vy_mm_s")
@@ -245,6 +246,16 @@ def test_non_positive_step_size_fails(servo: CoSimFMU, h: float) -> None:
     servo.setup()
     with pytest.raises(FMUCallFailed, match=r"ServoXY: fmi2DoStep returned Error.*h must be"):
         servo.do_step(0.0, h)
+
+
+def test_more_than_1e9_substeps_fail_in_the_fmu_and_its_python_reference(
+        servo: CoSimFMU) -> None:
+    """Neither seems to hang on a sub-step far below the step (1e10 sub-steps here)."""
+    servo.setup(parameters={"substep_s": 1e-12})
+    with pytest.raises(FMUCallFailed, match=r"needs more than 1e9 sub-steps of 1e-12 s"):
+        servo.do_step(0.0, 0.01)
+    with pytest.raises(ValueError, match=r"needs more than 1e9 sub-steps of 1e-12 s"):
+        ServoXY(substep_s=1e-12).step(0.01, 1.0, 0.0)
 
 
 @pytest.mark.parametrize("name", ["kp_per_s", "v_max_mm_s", "a_max_mm_s2", "substep_s"])

@@ -253,6 +253,15 @@ def test_float_step_multiples_accepted(tmp_path: Path) -> None:
     assert load_scenario(_write(tmp_path, data)).communication_steps_per_env_step == 3
 
 
+def test_servo_substeps_per_communication_step_are_bounded(tmp_path: Path) -> None:
+    ok = _with("station", servo_substep_s=1e-6)  # 1e4 sub-steps of the 10 ms step
+    assert load_scenario(_write(tmp_path, ok)).station.servo_substep_s == 1e-6
+    slow = _with("station", servo_substep_s=5e-6)
+    slow["plant"]["communication_step_s"] = slow["episode"]["step_time_s"] = 1.0
+    message = _error(tmp_path, slow)
+    assert "station.servo_substep_s = 5e-06: expected at most 100000 servo sub-steps" in message
+
+
 @pytest.mark.parametrize(("section", "field", "value", "expected"), [
     ("joint", "plate_thickness_mm", "thick", "expected a valid number"),
     ("joint", "friction_bearing", True, "expected a valid number"),
@@ -270,6 +279,8 @@ def test_float_step_multiples_accepted(tmp_path: Path) -> None:
     ("sensing", "frames_averaged", True, "valid integer"),
     ("episode", "shaft_travel_max_mm", 0.0, "expected greater than 0"),
     ("station", "socket_stiffness_n_per_mm", float("inf"), "finite number"),
+    # the in-process servo steps every sub-step: 5e-12 s hung it (2e9 a communication step)
+    ("station", "servo_substep_s", 5e-12, "expected greater than or equal to 0.000001"),
 ])
 def test_wrong_types_and_ranges(tmp_path: Path, section: str, field: str, value: object,
                                 expected: str) -> None:

@@ -4,12 +4,14 @@ faults end episodes with a reason instead of crashing the run."""
 from __future__ import annotations
 
 import functools
+import zipfile
 from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
 import pytest
 
+from agent.cli import main as agent_cli
 from twin.cli import main as cli
 from twin.controllers import control
 from twin.env import BoltPostureEnv
@@ -61,6 +63,120 @@ def test_the_demo_names_the_fmus_the_mapping_binds(fmu_dir: Path,
                                                    capsys: pytest.CaptureFixture[str]) -> None:
     assert cli(["demo", "--scenario", str(VENDOR), "--episodes", "1", "--plant", "fmu"]) == 0
     assert "plant: fmu (VendorServo.fmu + BoltExudyn.fmu via FMPy)" in capsys.readouterr().out
+
+
+IDENTITY_SERVO = ROOT / "scenarios" / "mappings" / "servoxy_identity.yaml"
+M24 = ROOT / "scenarios" / "heldout" / "m24_coarse_normal.yaml"
+
+
+def scenario_with(tmp_path: Path, base: Path, **replace: str) -> Path:
+    """``base`` with texts replaced, in tmp_path (the paths it names are absolute or
+    unused); ``plant`` is a ``plant`` section for a file that has none."""
+    text = base.read_text()
+    plant = replace.pop("plant", "")
+    for old, new in replace.items():
+        assert old in text
+        text = text.replace(old, new)
+    text += f"plant:\n  {plant}\n" if plant else ""
+    path = tmp_path / "scenario.yaml"
+    path.write_text(text)
+    return path
+
+
+def bolt_identity(tmp_path: Path, fmu_dir: Path) -> Path:
+    """The shipped bolt FMU bound by a mapping file of its own names (no parameters)."""
+    path = tmp_path / "bolt_identity.yaml"
+    path.write_text(
+        f"role: bolt\nfmu: {fmu_dir / 'BoltExudyn.fmu'}\ninputs:\n"
+        "  shaft_x_mm: {variable: shaft_x_mm}\n  shaft_y_mm: {variable: shaft_y_mm}\n"
+        "outputs:\n" + "".join(f"  {n}: {{variable: {n}}}\n" for n in (
+            "theta_xz_deg", "theta_yz_deg", "s_x_mm", "s_y_mm", "wall_force_n",
+            "bearing_force_n", "wall_penetration_mm"))
+        + "episode_parameters:\n" + "".join(f"  {n}: {{variable: {n}}}\n" for n in (
+            "theta_xz0_deg", "theta_yz0_deg", "s_x0_mm", "s_y0_mm")))
+    return path
+
+
+def test_the_shipped_bolt_by_a_mapping_runs_the_scenarios_joint(tmp_path: Path,
+                                                                fmu_dir: Path) -> None:
+    """A mapping of an FMU with the shipped parameters gets the scenario's joint (it got
+    the FMU's defaults, an M12 joint, under an M24 scenario; its poses then hit the wall)."""
+    mapped = scenario_with(tmp_path, M24, plant=f"bolt_fmu: {bolt_identity(tmp_path, fmu_dir)}")
+    default = BoltPostureEnv(load_scenario(M24), plant="fmu")
+    bound = BoltPostureEnv(load_scenario(mapped), plant="fmu")
+    try:
+        assert bound.plant.bolt.source.endswith("bolt_identity.yaml")
+        for seed in (0, 1):
+            assert episode(default, seed)[0] == episode(bound, seed)[0]
+    finally:
+        default.close()
+        bound.close()
+
+
+def test_a_mapping_may_not_contradict_the_scenarios_servo(
+        tmp_path: Path, fmu_dir: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """The identity mapping sets kp 200 1/s; the station says 50: one error, not an FMU that
+    runs one servo while the policy's observation and the in-process plant assume another."""
+    mapped = {"servo_fmu: default": f"servo_fmu: {IDENTITY_SERVO}"}
+    path = scenario_with(tmp_path, ROOT / "scenarios" / "default.yaml", **mapped,
+                         **{"servo_kp_per_s: 200.0": "servo_kp_per_s: 50.0"})
+    assert cli(["check-scenario", str(path)]) == 2
+    err = capsys.readouterr().err
+    assert f"{path}: plant.servo_fmu = " in err
+    assert ("parameters.kp_per_s = 200.0: the twin gives ServoXY.fmu kp_per_s = 50.0 "
+            "(station.servo_kp_per_s)") in err
+    # agreeing values are fine: the shipped scenario with the identity mapping
+    ok = scenario_with(tmp_path, ROOT / "scenarios" / "default.yaml", **mapped)
+    assert cli(["check-scenario", str(ok)]) == 0
+
+
+def test_a_bolt_mapping_may_not_contradict_the_scenarios_joint(
+        tmp_path: Path, fmu_dir: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    mapping = bolt_identity(tmp_path, fmu_dir)
+    mapping.write_text(mapping.read_text() + "parameters:\n  friction_wall: 0.3\n")
+    path = scenario_with(tmp_path, ROOT / "scenarios" / "default.yaml",
+                         **{"bolt_fmu: default": f"bolt_fmu: {mapping}"})
+    assert cli(["check-scenario", str(path)]) == 2
+    assert ("parameters.friction_wall = 0.3: the twin gives BoltExudyn.fmu friction_wall = "
+            "0.15 (from the scenario's joint and station)") in capsys.readouterr().err
+
+
+def test_a_fmu_with_part_of_the_shipped_parameters_is_an_error(
+        tmp_path: Path, fmu_dir: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """A ServoXY rebuild that renamed kp_per_s: the twin cannot set it; a mapping that
+    sets the FMU's own parameters, or all of the shipped ones, is needed."""
+    renamed = tmp_path / "Renamed.fmu"
+    with zipfile.ZipFile(fmu_dir / "ServoXY.fmu") as src, zipfile.ZipFile(renamed, "w") as dst:
+        for item in src.infolist():
+            data = src.read(item)
+            if item.filename == "modelDescription.xml":
+                data = data.replace(b'name="kp_per_s"', b'name="gain_per_s"')
+            dst.writestr(item, data)
+    path = scenario_with(tmp_path, ROOT / "scenarios" / "default.yaml",
+                         **{"servo_fmu: default": f"servo_fmu: {renamed}"})
+    assert cli(["check-scenario", str(path)]) == 2
+    err = capsys.readouterr().err
+    assert f"{path}: plant.servo_fmu = " in err
+    assert ("Renamed.fmu declares 5 of the 6 parameters of the shipped servo FMU, not "
+            "kp_per_s") in err
+
+
+def test_the_in_process_plant_refuses_a_scenario_that_binds_fmus(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """It would run the twin's own servo in the vendor's place, silently."""
+    with pytest.raises(ValueError, match=r"m12_vendor_servo\.yaml: plant\.servo_fmu = "
+                       r"'\.\./mappings/vendor_servo\.yaml': the in-process plant runs"):
+        BoltPostureEnv(load_scenario(VENDOR), plant="inprocess")
+    with pytest.raises(ValueError, match=r"m12_vendor_servo\.yaml: plant\.servo_fmu"):
+        BoltPostureEnv([load_default_scenario(), load_scenario(VENDOR)], plant="inprocess")
+    assert cli(["demo", "--scenario", str(VENDOR), "--plant", "inprocess"]) == 2
+    assert "use the FMU plant (--plant fmu)" in capsys.readouterr().err
+    out = tmp_path / "eval"
+    assert agent_cli(["evaluate", "--policy", "rule", "--scenarios", str(VENDOR),
+                      "--episodes", "1", "--plant", "inprocess", "--out", str(out),
+                      "--no-progress"]) == 2
+    assert "use the FMU plant (--plant fmu)" in capsys.readouterr().err
+    assert not out.exists()
 
 
 class FaultyPlantEnv(BoltPostureEnv):
