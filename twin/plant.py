@@ -160,6 +160,19 @@ SERVO_FIELDS = {"kp_per_s": "station.servo_kp_per_s", "v_max_mm_s": "station.ser
                 "y0_mm": "fixed by the twin"}
 
 
+def _bolt_field(name: str) -> str:
+    """Where the twin takes a shipped bolt FMU parameter from (for error messages)."""
+    if name in ("friction_wall", "friction_bearing", "washer_stiffness_n_per_mm"):
+        return f"joint.{name}"
+    if name.startswith("socket_"):
+        return f"station.{name}"
+    if name == "weight_moment_every_pose":
+        return "station.weight_moment"
+    if name == "time_step_s":
+        return "fixed by the twin"
+    return "the scenario's joint geometry"
+
+
 def role_parameters(binding: Binding, scenario: Scenario, fmu: CoSimFMU) -> dict[str, float]:
     """The fixed parameters the servo or bolt FMU of ``binding`` is given.
 
@@ -169,8 +182,15 @@ def role_parameters(binding: Binding, scenario: Scenario, fmu: CoSimFMU) -> dict
     observation read too; a mapping may repeat those values but not contradict them. An
     FMU that declares none of them (a vendor's, its own names and units) gets the
     mapping's parameters alone. Raises ``MappingError`` naming the mapping file (or the
-    FMU) on a contradiction, or for an FMU that declares only some of them.
+    FMU) on a contradiction, for an FMU that declares only some of them, and for a fixed
+    parameter that the twin sets every episode (the initial pose).
     """
+    per_episode = {m.variable for m in binding.episode_parameters.values()}
+    for name, value in binding.parameters.items():
+        if name in per_episode:  # the episode's initial pose overwrites it
+            raise MappingError(
+                f"{binding.source}: parameters.{name} = {value!r}: the twin sets {name} "
+                "every episode (episode_parameters maps it); drop it from parameters")
     own = servo_parameters(scenario) if binding.role == "servo" else bolt_parameters(scenario)
     declared = {v.name for v in fmu.model_description.modelVariables
                 if v.causality == "parameter"}
@@ -179,16 +199,18 @@ def role_parameters(binding: Binding, scenario: Scenario, fmu: CoSimFMU) -> dict
         return dict(binding.parameters)  # a vendor FMU: its mapping decides
     missing = sorted(own.keys() - declared)
     if missing:  # the twin would set what it does not have, or leave half the joint unset
+        expected = ("expected all of them: an FMU given by its path gets the scenario's; bind "
+                    "another FMU by a mapping file that sets its own parameters"
+                    if binding.source.startswith("<default") else
+                    "expected all of them (the twin sets them from the scenario) or none "
+                    "(the mapping then sets the FMU's own)")
         raise MappingError(
             f"{binding.source}: {fmu.path.name} declares {len(shared)} of the "
             f"{len(own)} parameters of the shipped {binding.role} FMU, not "
-            f"{', '.join(missing[:4])}{' ...' if len(missing) > 4 else ''}: expected all "
-            "of them (the twin sets them from the scenario) or none (bind it by a mapping "
-            "file that sets its own)")
+            f"{', '.join(missing[:4])}{' ...' if len(missing) > 4 else ''}: {expected}")
     for name, value in binding.parameters.items():
         if name in own and value != own[name]:
-            where = (SERVO_FIELDS[name] if binding.role == "servo"
-                     else "from the scenario's joint and station")
+            where = SERVO_FIELDS[name] if binding.role == "servo" else _bolt_field(name)
             raise MappingError(
                 f"{binding.source}: parameters.{name} = {value!r}: the twin gives "
                 f"{fmu.path.name} {name} = {own[name]!r} ({where}); drop it from the mapping "
@@ -305,7 +327,7 @@ class FmuPlant:
 
     def reset(self, pose: BoltPose) -> PlantOutputs:
         episode = dict(zip(EPISODE_POSE_PARAMETERS, pose, strict=True))
-        bolt = {**self.bolt.fmu_parameters(episode), **self._bolt_params}
+        bolt = dict(self._bolt_params, **self.bolt.fmu_parameters(episode))
         params = {"servo": self._servo_params, "bolt": bolt}
         if self.controller is not None:
             params["controller"] = self.controller.fmu_parameters(self._controller_params)

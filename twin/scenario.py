@@ -524,11 +524,11 @@ class Scenario(_Section):
                 f"{self.episode.rotation_model} model has no joint model); set it false")
         step, comm = self.episode.step_time_s, self.plant.communication_step_s
         substep = self.station.servo_substep_s
-        if comm / substep > MAX_SERVO_SUBSTEPS:
-            raise ScenarioError.for_field(
+        if comm / substep > MAX_SERVO_SUBSTEPS * (1.0 + STEP_MULTIPLE_RTOL):  # 0.1 / 1e-6 is
+            raise ScenarioError.for_field(                                  # 1e5 + 1e-11
                 ("station", "servo_substep_s"), substep,
                 f"expected at most {MAX_SERVO_SUBSTEPS} servo sub-steps per "
-                f"plant.communication_step_s = {comm!r} s (it gives {comm / substep:.4g})")
+                f"plant.communication_step_s = {comm!r} s (it gives {comm / substep:.10g})")
         ratio = step / comm
         if round(ratio) < 1 or abs(ratio - round(ratio)) > STEP_MULTIPLE_RTOL * ratio:
             raise ScenarioError.for_field(

@@ -256,10 +256,14 @@ def test_float_step_multiples_accepted(tmp_path: Path) -> None:
 def test_servo_substeps_per_communication_step_are_bounded(tmp_path: Path) -> None:
     ok = _with("station", servo_substep_s=1e-6)  # 1e4 sub-steps of the 10 ms step
     assert load_scenario(_write(tmp_path, ok)).station.servo_substep_s == 1e-6
+    edge = _with("station", servo_substep_s=1e-6)  # 0.1 / 1e-6 is 1e5 + 1e-11: allowed
+    edge["plant"]["communication_step_s"] = edge["episode"]["step_time_s"] = 0.1
+    assert load_scenario(_write(tmp_path, edge)).plant.communication_step_s == 0.1
     slow = _with("station", servo_substep_s=5e-6)
     slow["plant"]["communication_step_s"] = slow["episode"]["step_time_s"] = 1.0
     message = _error(tmp_path, slow)
     assert "station.servo_substep_s = 5e-06: expected at most 100000 servo sub-steps" in message
+    assert "(it gives 200000)" in message
 
 
 @pytest.mark.parametrize(("section", "field", "value", "expected"), [
