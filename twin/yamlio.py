@@ -57,13 +57,26 @@ class YamlLoader(yaml.SafeLoader):
         return super().construct_mapping(node, deep=deep)
 
 
-# Replace (not add to) the float resolver: the first resolver that matches a scalar wins,
-# and YAML 1.1's float pattern matches a subset of the 1.2 one.
+# YAML 1.2 core schema integer, decimal only (with YAML 1.1's underscores): YAML 1.1 also
+# reads 0310 as octal 200, 3:20 as sexagesimal 200 and 0x_c8 as 200, which no engineer
+# writing a gain means; those now stay strings, which the schemas refuse with a message.
+_INT_12 = re.compile(r"^[-+]?[0-9][0-9_]*$")
+
+
+def _construct_int(loader: yaml.SafeLoader, node: yaml.ScalarNode) -> int:
+    return int(str(loader.construct_scalar(node)).replace("_", ""), 10)  # 0310 is 310
+
+
+# Replace (not add to) the float and int resolvers: the first resolver that matches a
+# scalar wins, and YAML 1.1's float pattern matches a subset of the 1.2 one.
+_NUMBERS = ("tag:yaml.org,2002:float", "tag:yaml.org,2002:int")
 YamlLoader.yaml_implicit_resolvers = {
-    first: [(tag, regexp) for tag, regexp in resolvers if tag != "tag:yaml.org,2002:float"]
+    first: [(tag, regexp) for tag, regexp in resolvers if tag not in _NUMBERS]
     for first, resolvers in yaml.SafeLoader.yaml_implicit_resolvers.items()}
 YamlLoader.add_implicit_resolver("tag:yaml.org,2002:float", _FLOAT_12,
                                  list("-+0123456789."))
+YamlLoader.add_implicit_resolver("tag:yaml.org,2002:int", _INT_12, list("-+0123456789"))
+YamlLoader.add_constructor("tag:yaml.org,2002:int", _construct_int)
 
 
 _REPR = reprlib.Repr()

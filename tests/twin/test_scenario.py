@@ -149,6 +149,23 @@ def test_yaml_exponent_without_dot_is_a_float(tmp_path: Path) -> None:
     assert load_scenario(path).plant.communication_step_s == 0.01
 
 
+def test_a_leading_zero_is_decimal(tmp_path: Path) -> None:
+    """YAML 1.1 read 0310 as octal 200; YAML 1.2 (and every engineer) reads 310."""
+    path = tmp_path / "zero.yaml"
+    path.write_text("name: zero\nstation:\n  servo_kp_per_s: 0310\n", encoding="utf-8")
+    assert load_scenario(path).station.servo_kp_per_s == 310.0
+
+
+@pytest.mark.parametrize("text", ["3:20", "0x_c8", "0b11001000"])
+def test_yaml_1_1_integer_forms_are_not_numbers(tmp_path: Path, text: str) -> None:
+    """Sexagesimal, hex and binary all read as 200 in YAML 1.1: refused, not read."""
+    path = tmp_path / "int.yaml"
+    path.write_text(f"name: int\nstation:\n  servo_kp_per_s: {text}\n", encoding="utf-8")
+    with pytest.raises(ScenarioError, match=rf"station\.servo_kp_per_s = '{text}': expected "
+                       "a valid number"):
+        load_scenario(path)
+
+
 # --- one clear error per bad input ------------------------------------------------------
 
 
