@@ -89,7 +89,9 @@ def check_in_process(scenario: Scenario, source: str | None = None) -> None:
         spec = getattr(scenario.plant, f"{role}_fmu")
         if spec != "default":
             expected = ("the in-process plant runs the twin's own servo and bolt models, not "
-                        "an FMU the scenario binds: use the FMU plant (--plant fmu)")
+                        "an FMU the scenario binds: use the FMU plant (--plant fmu)"
+                        if Path(spec).suffix in {".fmu", ".yaml", ".yml"} else
+                        "expected 'default', a .fmu file or a .yaml mapping file")
             raise ScenarioError(f"{source or scenario.source_name}: plant.{role}_fmu = "
                                 f"{spec!r}: {expected}", field=("plant", f"{role}_fmu"),
                                 value=spec, expected=expected)
@@ -251,7 +253,8 @@ def check_plant(scenario: Scenario, source: str = "<scenario>") -> tuple[Binding
             finally:
                 fmu.close()
         except (MappingError, FMUError) as err:
-            text = str(err).removeprefix(f"<default {role}>: ")  # a .fmu: no mapping to name
+            text = (str(err).removeprefix(f"<default {role}>: ")  # a .fmu: no mapping to name
+                        .removeprefix(f"plant.{role}_fmu = {spec!r}: "))  # said once below
             raise ScenarioError(f"{source}: plant.{role}_fmu = {spec!r}: {text}",
                                 field=("plant", f"{role}_fmu"), value=spec,
                                 expected=text) from None

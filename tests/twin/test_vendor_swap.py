@@ -189,6 +189,13 @@ def test_the_in_process_plant_refuses_a_scenario_that_binds_fmus(
                       "--no-progress"]) == 2
     assert "use the FMU plant (--plant fmu)" in capsys.readouterr().err
     assert not out.exists()
+    typo = scenario_with(tmp_path, ROOT / "scenarios" / "default.yaml",
+                         **{"servo_fmu: default": "servo_fmu: Default"})
+    for plant in ("inprocess", "fmu"):  # the same message, the field named once
+        assert cli(["demo", "--scenario", str(typo), "--plant", plant]) == 2
+        assert capsys.readouterr().err == (
+            f"error: {typo}: plant.servo_fmu = 'Default': expected 'default', a .fmu file or "
+            "a .yaml mapping file\n")
 
 
 class FaultyPlantEnv(BoltPostureEnv):
