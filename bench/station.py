@@ -50,6 +50,7 @@ import pandas as pd
 import yaml
 
 from agent.runfiles import write_text
+from twin.yamlio import YamlLoader
 
 ROOT = Path(__file__).resolve().parents[1]
 DEFAULT_SCENARIO = ROOT / "scenarios" / "heldout" / "m24_coarse_normal.yaml"
@@ -85,7 +86,7 @@ def station_copy(source: Path, field: str, value: Any, folder: Path,
     ``fixed`` field to its value, as a file in ``folder`` (its name: the source's stem and a
     digest of its path, the fixed fields, the field, the value made safe for a file
     name)."""
-    data = yaml.safe_load(source.read_text(encoding="utf-8")) or {}
+    data = yaml.load(source.read_text(encoding="utf-8"), Loader=YamlLoader) or {}
     tags = []
     for key, fixed_value in (fixed or {}).items():
         _put(data, key, fixed_value, source, "--set")
@@ -165,7 +166,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
                          "--field, e.g. station.weight_moment=every_pose")
         if key in args.fixed:
             parser.error(f"--set {item}: {key} is set twice; expected each field once")
-        args.fixed[key] = yaml.safe_load(text)
+        args.fixed[key] = yaml.load(text, Loader=YamlLoader)
     if not args.scenario.is_file():
         parser.error(f"--scenario {args.scenario}: no such file; expected a scenario .yaml")
     if args.episodes < 1:
@@ -179,19 +180,21 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
 def copies(args: argparse.Namespace) -> dict[str, tuple[Path, int]]:
     """One checked scenario copy per value, with its frames per measurement;
     ``StationError`` naming the value (and no copy left behind) if one cannot run."""
-    from twin.plant import check_plant
+    from twin.plant import check_in_process, check_plant
     from twin.scenario import ScenarioError, load_scenario
 
     out: dict[str, tuple[Path, int]] = {}
     made: list[Path] = []
     for text in args.values:
-        path = station_copy(args.scenario, args.field, yaml.safe_load(text), BUILD,
+        path = station_copy(args.scenario, args.field, yaml.load(text, Loader=YamlLoader), BUILD,
                             args.fixed)
         made.append(path)
         try:  # an unknown field, a bad value, an FMU or mapping file that does not load
             scenario = load_scenario(str(path))
             if args.plant == "fmu":
                 check_plant(scenario, str(path))
+            else:
+                check_in_process(scenario, str(path))
         except ScenarioError as err:
             for copy in made:
                 copy.unlink(missing_ok=True)

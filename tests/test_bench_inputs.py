@@ -52,6 +52,19 @@ def test_station_set_value_the_scenario_refuses(tmp_path: Path,
     assert not (tmp_path / "s.json").exists()
 
 
+def test_station_on_the_in_process_plant_refuses_a_scenario_that_binds_fmus(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    station = _bench("station")
+    station.BUILD = tmp_path / "copies"
+    vendor = REPO_DIR / "scenarios" / "vendor" / "m12_vendor_servo.yaml"
+    code = station.main([*STATION_ARGS, "--scenario", str(vendor), "--out",
+                         str(tmp_path / "s.json")])
+    err = capsys.readouterr().err
+    assert code == 2 and "Traceback" not in err
+    assert "vendor_servo.yaml': the in-process plant runs" in err  # the copy's absolute path
+    assert not list((tmp_path / "copies").glob("*.yaml"))
+
+
 @pytest.mark.parametrize(("args", "message"), [
     (["--episodes", "0"], "--episodes 0: expected at least 1"),
     (["--scenario", "no_such.yaml"], "no_such.yaml: scenario file not found"),
