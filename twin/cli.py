@@ -54,10 +54,10 @@ def cmd_demo(args: argparse.Namespace) -> int:
             raise ValueError(f"demo: --{name} = {getattr(args, name)}: expected an integer "
                              f">= {low}")
     scenario = load_scenario(args.scenario)
-    what = "in-process"
     from twin.plant import check_in_process, check_plant
 
     # errors name the scenario file and field; a mapping may bind a vendor's FMUs
+    what = "in-process"
     if args.plant == "fmu":
         servo, bolt = check_plant(scenario, str(args.scenario))
         what = f"{servo.fmu_path.name} + {bolt.fmu_path.name} via FMPy"

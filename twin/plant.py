@@ -139,12 +139,18 @@ class InProcessPlant:
         pass
 
 
+#: The shipped ServoXY FMU's parameters and the ``station`` field each comes from (None:
+#: fixed at 0 by the twin: the stage starts at the origin).
+SERVO_FIELDS = {"kp_per_s": "servo_kp_per_s", "v_max_mm_s": "servo_v_max_mm_s",
+                "a_max_mm_s2": "servo_a_max_mm_s2", "substep_s": "servo_substep_s",
+                "x0_mm": None, "y0_mm": None}
+
+
 def servo_parameters(scenario: Scenario) -> dict[str, float]:
     """Parameters of the shipped ServoXY FMU for a scenario."""
     st = scenario.station
-    return {"kp_per_s": st.servo_kp_per_s, "v_max_mm_s": st.servo_v_max_mm_s,
-            "a_max_mm_s2": st.servo_a_max_mm_s2, "substep_s": st.servo_substep_s,
-            "x0_mm": 0.0, "y0_mm": 0.0}
+    return {name: 0.0 if field is None else getattr(st, field)
+            for name, field in SERVO_FIELDS.items()}
 
 
 def bolt_parameters(scenario: Scenario) -> dict[str, float]:
@@ -155,11 +161,10 @@ def bolt_parameters(scenario: Scenario) -> dict[str, float]:
     return values
 
 
-#: Where the twin takes each shipped servo parameter from (the scenario's field).
-SERVO_FIELDS = {"kp_per_s": "station.servo_kp_per_s", "v_max_mm_s": "station.servo_v_max_mm_s",
-                "a_max_mm_s2": "station.servo_a_max_mm_s2",
-                "substep_s": "station.servo_substep_s", "x0_mm": "fixed by the twin",
-                "y0_mm": "fixed by the twin"}
+def _servo_field(name: str) -> str:
+    """Where the twin takes a shipped servo FMU parameter from (for error messages)."""
+    field = SERVO_FIELDS[name]
+    return "fixed by the twin" if field is None else f"station.{field}"
 
 
 def _bolt_field(name: str) -> str:
@@ -197,13 +202,14 @@ def role_parameters(binding: Binding, scenario: Scenario, fmu: CoSimFMU) -> dict
     declared = {v.name for v in fmu.model_description.modelVariables
                 if v.causality == "parameter"}
     shared = own.keys() & declared
-    if not shared and binding.source != f"<default {binding.role}>":
+    by_path = binding.source == f"<default {binding.role}>"  # default, or a .fmu: no mapping
+    if not shared and not by_path:
         return dict(binding.parameters)  # a vendor FMU: its mapping decides
     missing = sorted(own.keys() - declared)
     if missing:  # the twin would set what it does not have, or leave half the joint unset
         expected = ("expected all of them: an FMU given by its path gets the scenario's; bind "
                     "another FMU by a mapping file that sets its own parameters"
-                    if binding.source.startswith("<default") else
+                    if by_path else
                     "expected all of them (the twin sets them from the scenario) or none "
                     "(the mapping then sets the FMU's own)")
         raise MappingError(
@@ -212,7 +218,7 @@ def role_parameters(binding: Binding, scenario: Scenario, fmu: CoSimFMU) -> dict
             f"{', '.join(missing[:4])}{' ...' if len(missing) > 4 else ''}: {expected}")
     for name, value in binding.parameters.items():
         if name in own and value != own[name]:
-            where = SERVO_FIELDS[name] if binding.role == "servo" else _bolt_field(name)
+            where = _servo_field(name) if binding.role == "servo" else _bolt_field(name)
             raise MappingError(
                 f"{binding.source}: parameters.{name} = {value!r}: the twin gives "
                 f"{fmu.path.name} {name} = {own[name]!r} ({where}); drop it from the mapping "

@@ -130,27 +130,22 @@ def test_a_mapping_may_not_contradict_the_scenarios_servo(
     assert cli(["check-scenario", str(ok)]) == 0
 
 
-def test_a_bolt_mapping_may_not_contradict_the_scenarios_joint(
-        tmp_path: Path, fmu_dir: Path, capsys: pytest.CaptureFixture[str]) -> None:
+@pytest.mark.parametrize(("parameter", "message"), [
+    ("friction_wall: 0.3", "parameters.friction_wall = 0.3: the twin gives BoltExudyn.fmu "
+     "friction_wall = 0.15 (joint.friction_wall)"),
+    # a fixed initial tilt would overwrite (or be overwritten by) each episode's draw
+    ("theta_xz0_deg: 0.0", "parameters.theta_xz0_deg = 0.0: the twin sets theta_xz0_deg "
+     "every episode"),
+])
+def test_a_bolt_mapping_may_not_contradict_what_the_twin_sets(
+        tmp_path: Path, fmu_dir: Path, capsys: pytest.CaptureFixture[str], parameter: str,
+        message: str) -> None:
     mapping = bolt_identity(tmp_path, fmu_dir)
-    mapping.write_text(mapping.read_text() + "parameters:\n  friction_wall: 0.3\n")
+    mapping.write_text(mapping.read_text() + f"parameters:\n  {parameter}\n")
     path = scenario_with(tmp_path, ROOT / "scenarios" / "default.yaml",
                          **{"bolt_fmu: default": f"bolt_fmu: {mapping}"})
     assert cli(["check-scenario", str(path)]) == 2
-    assert ("parameters.friction_wall = 0.3: the twin gives BoltExudyn.fmu friction_wall = "
-            "0.15 (joint.friction_wall)") in capsys.readouterr().err
-
-
-def test_a_mapping_may_not_fix_what_the_twin_sets_every_episode(
-        tmp_path: Path, fmu_dir: Path, capsys: pytest.CaptureFixture[str]) -> None:
-    """A fixed initial tilt would overwrite (or be overwritten by) each episode's draw."""
-    mapping = bolt_identity(tmp_path, fmu_dir)
-    mapping.write_text(mapping.read_text() + "parameters:\n  theta_xz0_deg: 0.0\n")
-    path = scenario_with(tmp_path, ROOT / "scenarios" / "default.yaml",
-                         **{"bolt_fmu: default": f"bolt_fmu: {mapping}"})
-    assert cli(["check-scenario", str(path)]) == 2
-    assert ("parameters.theta_xz0_deg = 0.0: the twin sets theta_xz0_deg every episode"
-            in capsys.readouterr().err)
+    assert message in capsys.readouterr().err
 
 
 def test_a_fmu_with_part_of_the_shipped_parameters_is_an_error(
