@@ -137,6 +137,11 @@ class ReportData:
         return list(dict.fromkeys(self.results["label"]))
 
     @property
+    def policies(self) -> list[str]:
+        """The policies, each once (``labels`` has one per policy and acceptance rule)."""
+        return list(dict.fromkeys(self.results["policy_label"]))
+
+    @property
     def scenarios(self) -> list[str]:
         return list(dict.fromkeys(self.results["scenario"]))
 
@@ -181,6 +186,7 @@ def load_report_data(dirs: Sequence[Path]) -> ReportData:
     trajectories = []
     for i, (d, frame, names) in enumerate(zip(dirs, results, labels, strict=True)):
         frame["label"], frame["source"] = frame["policy"].map(names), i
+        frame["policy_label"] = frame["label"]
         if len(modes) > 1:  # both acceptance rules: a label per policy and rule
             frame["label"] = frame["label"] + " (" + frame["acceptance"].map(
                 ACCEPTANCE_NAMES).fillna(frame["acceptance"]) + ")"
@@ -524,6 +530,7 @@ def _count(n: int, one: str, many: str = "") -> str:
 
 def build_html(data: ReportData, images: Sequence[tuple[str, str, str, bytes]]) -> str:
     """The report page; ``images``: (stem, heading, caption, PNG bytes)."""
+    modes = data.results["acceptance"].unique() if "acceptance" in data.results else []
     sections = [
         "<h2>Policies</h2>",
         html_table(compare(data.results, ["label"]), [("label", "policy")]),
@@ -541,7 +548,9 @@ def build_html(data: ReportData, images: Sequence[tuple[str, str, str, bytes]]) 
             f"<style>{CSS}</style></head><body>"
             "<h1>BoltTwin evaluation report</h1>"
             f"<p class=\"meta\">{_count(len(data.results), 'episode')}, "
-            f"{_count(len(data.labels), 'policy', 'policies')}, "
+            f"{_count(len(data.policies), 'policy', 'policies')}"
+            + (f" under {_count(len(modes), 'acceptance rule')}" if len(modes) > 1 else "")
+            + ", "
             f"{_count(len(data.scenarios), 'scenario')}, from:</p>{_sources_html(data)}"
             + "\n".join(sections)
             + f"<script>{LOAD_SCRIPT}</script></body></html>\n")

@@ -87,7 +87,7 @@ from twin.kinematics import Pose
 from twin.observation import OBS_BOUND, JointContext, ObservationLayout
 from twin.plant import FmuPlant, InProcessPlant, Plant, PlantOutputs, check_in_process
 from twin.rewards import Normalisation, RewardFn, get_reward
-from twin.scenario import Scenario, load_default_scenario, load_scenario
+from twin.scenario import Scenario, ScenarioError, load_default_scenario, load_scenario
 from twin.travel import plan_rotation
 
 log = logging.getLogger(__name__)
@@ -262,7 +262,13 @@ class BoltPostureEnv(gym.Env[np.ndarray, Any]):
                                  f"hole wall (clearance {self.geometry.radial_clearance_mm} mm)")
         else:
             pose = BoltPose(*self.scenario.sample_initial_pose(self.np_random))
-        self._last = self.plant.reset(pose)
+        try:
+            self._last = self.plant.reset(pose)
+        except (BoltModelError, FMUError) as err:  # e.g. a mapping's parameter the FMU refuses
+            at = ", ".join(f"{name} {value:.4g}" for name, value in zip(pose._fields, pose,
+                                                                         strict=True))
+            raise ScenarioError(f"{self.scenario.source_name}: the plant does not initialise "
+                                f"at the initial pose ({at}): {err}") from None
         self._head0 = np.array(pose[2:])
         self._setpoint = np.zeros(2)
         self._travel_limited = False

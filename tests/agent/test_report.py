@@ -19,6 +19,7 @@ from agent.evaluate import EvalConfig, InlineBackend, evaluate
 from agent.report import (
     PLOTS,
     _travel_cell,
+    build_html,
     compare,
     load_report_data,
     main,
@@ -135,6 +136,24 @@ def test_several_folders_compare_policies(folders: tuple[Path, Path], tmp_path: 
     assert (tmp_path / f"{PLOTS[0][0]}.png").read_bytes().startswith(PNG_MAGIC)
     after = {p.name: p.read_bytes() for p in own.glob("*")} if own.is_dir() else {}
     assert after == before
+
+
+def test_the_header_counts_policies_not_policy_and_rule_pairs(folders: tuple[Path, Path],
+                                                              tmp_path: Path) -> None:
+    """Under both acceptance rules each policy has two labels (rows), but it is one policy."""
+    results = pd.read_parquet(folders[0] / "results.parquet")
+    measured = results.assign(acceptance="measured",
+                              episode_id=results["episode_id"] + "-measured")
+    both = tmp_path / "both_rules"
+    both.mkdir()
+    pd.concat([results, measured], ignore_index=True).to_parquet(both / "results.parquet")
+    data = load_report_data([both])
+    assert len(data.labels) == 4 and data.policies == ["rule", "random"]
+    page = build_html(data, [])
+    assert "8 episodes" not in page and "16 episodes, 2 policies under 2 acceptance rules, " \
+        "2 scenarios, from:" in page
+    single = build_html(load_report_data([folders[0]]), [])
+    assert "8 episodes, 2 policies, 2 scenarios, from:" in single
 
 
 def test_a_report_out_that_is_a_folder_is_one_error(folders: tuple[Path, Path], tmp_path: Path,

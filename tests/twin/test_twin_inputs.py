@@ -241,19 +241,19 @@ def test_check_scenario_initialises_the_plant(tmp_path: Path, monkeypatch: pytes
                                               capsys: pytest.CaptureFixture[str]) -> None:
     """Opening the FMUs cannot show a model that raises on initialisation (a stale compiled
     law): check-scenario resets the plant once, and such a failure is its error line."""
-    from twin.env import BoltPostureEnv
     from twin.fmu import FMUFatal
+    from twin.plant import FmuPlant
 
     path = _scenario(tmp_path, "name: t\n")
     assert cli(["check-scenario", str(path)]) == 0
 
-    def fatal(self: BoltPostureEnv, **kwargs: object) -> None:
+    def fatal(self: FmuPlant, pose: object) -> None:
         raise FMUFatal("bolt", "fmi2ExitInitializationMode", 4, "contact law is stale")
 
-    monkeypatch.setattr(BoltPostureEnv, "reset", fatal)
+    monkeypatch.setattr(FmuPlant, "reset", fatal)
     err = _cli_error(["check-scenario", str(path)], capsys)
-    assert f"{path}: the plant does not initialise: bolt: fmi2ExitInitializationMode " \
-           "returned Fatal: contact law is stale" in err, err
+    assert f"{path}: the plant does not initialise at the initial pose (theta_xz_deg " in err
+    assert "): bolt: fmi2ExitInitializationMode returned Fatal: contact law is stale" in err, err
     assert cli(["check-scenario", "--no-plant-check", str(path)]) == 0
 
 

@@ -4,6 +4,9 @@ faults end episodes with a reason instead of crashing the run."""
 from __future__ import annotations
 
 import functools
+import re
+import subprocess
+import sys
 import zipfile
 from dataclasses import replace
 from pathlib import Path
@@ -63,6 +66,37 @@ def test_the_demo_names_the_fmus_the_mapping_binds(fmu_dir: Path,
                                                    capsys: pytest.CaptureFixture[str]) -> None:
     assert cli(["demo", "--scenario", str(VENDOR), "--episodes", "1", "--plant", "fmu"]) == 0
     assert "plant: fmu (VendorServo.fmu + BoltExudyn.fmu via FMPy)" in capsys.readouterr().out
+
+
+def test_a_plant_that_does_not_initialise_is_one_error_line(
+        fmu_dir: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """A mapping parameter the FMU refuses when it initialises (VendorServo declares a gain
+    of at least 0 and wants more than 0): each command ends with one line naming the
+    scenario file and the pose. The FMU's own message comes first, as it logged it (an FMU
+    that aborts the process next has no other way to say why)."""
+    mapping = tmp_path / "servo.yaml"
+    mapping.write_text((ROOT / "scenarios" / "mappings" / "vendor_servo.yaml").read_text()
+                       .replace("gain_1_s: 200.0", "gain_1_s: 0.0"))
+    scenario = tmp_path / "zero_gain.yaml"
+    scenario.write_text(VENDOR.read_text().replace("../mappings/vendor_servo.yaml", "servo.yaml"))
+    line = (rf"error: {re.escape(str(scenario))}: the plant does not initialise at the initial "
+            r"pose \(theta_xz_deg \S+, theta_yz_deg \S+, s_x_mm \S+, s_y_mm \S+\): servo: "
+            r"fmi3ExitInitializationMode returned Error at t = 0 s: gain_1_s = 0 must be "
+            r"finite and > 0")
+    # the whole stderr of a command (pytest's log capture would take the FMU's line)
+    proc = subprocess.run([sys.executable, "-m", "agent.cli", "demo", "--scenario",
+                           str(scenario), "--episodes", "1"], capture_output=True, text=True,
+                          cwd=ROOT, timeout=120)
+    logged, error = proc.stderr.strip().split("\n")
+    assert proc.returncode == 2 and re.fullmatch(line, error), proc.stderr
+    assert logged == ("servo [Error] logStatusError: fmi3ExitInitializationMode: gain_1_s = 0 "
+                      "must be finite and > 0")
+    for args in (["check-scenario", str(scenario)],
+                 ["evaluate", "--policy", "geometric", "--scenarios", str(scenario),
+                  "--episodes", "1", "--workers", "0", "--no-progress",
+                  "--out", str(tmp_path / "eval")]):
+        assert agent_cli(args) == 2
+        assert re.fullmatch(line, capsys.readouterr().err.strip()), args
 
 
 IDENTITY_SERVO = ROOT / "scenarios" / "mappings" / "servoxy_identity.yaml"
