@@ -107,7 +107,7 @@ def cmd_check_scenario(args: argparse.Namespace) -> int:
             scenario = load_scenario(path)
             if not args.no_plant_check:
                 check_plant(scenario, str(path))
-                _first_reset(scenario, str(path))
+                _first_reset(scenario)
         except ScenarioError as err:
             print(f"error: {err}", file=sys.stderr)
             status = 2
@@ -122,7 +122,7 @@ def cmd_check_scenario(args: argparse.Namespace) -> int:
     return status
 
 
-def _first_reset(scenario: Scenario, source: str) -> None:
+def _first_reset(scenario: Scenario) -> None:
     """One reset of the scenario's FMU plant, both FMUs initialised from its first seeded
     pose: what opening the FMUs cannot show (a model that raises on initialisation, e.g.
     a compiled contact law older than its sources)."""

@@ -57,7 +57,8 @@ forces a pose.
 * truncated: ``max_steps`` of the episode's scenario (the environment counts them itself)
   or a plant fault (FMU error status, solver failure, non-finite output:
   ``info["failure"] = "plant_error"``, the message in ``info["error"]``; the observation
-  and reward are those of the last good state).
+  and reward are those of the last good state). A plant that does not initialise at
+  ``reset`` raises ``ScenarioError`` naming the scenario file and the initial pose.
 
 ## Version history
 * v1: scale-free observation with the station's estimate, history and joint context; tree
