@@ -157,20 +157,35 @@ def _read(path: Path, what: str) -> pd.DataFrame:
                           "bolttwin evaluate writes") from None
 
 
+def _folder_tags(dirs: Sequence[Path]) -> list[str]:
+    """A name per folder, told apart: the folder's name, or as many of its last path parts
+    as it takes (``runs/a/eval`` and ``runs/b/eval``: ``a/eval``, ``b/eval``)."""
+    parts = [Path(d).resolve().parts for d in dirs]
+    for n in range(1, max(map(len, parts)) + 1):
+        tags = ["/".join(p[-n:]) for p in parts]
+        if len(set(tags)) == len(tags):
+            return tags
+    return ["/".join(p) for p in parts]  # unreachable: load_report_data refuses repeats
+
+
 def _labels(frames: Sequence[pd.DataFrame], dirs: Sequence[Path]) -> list[dict[str, str]]:
-    """Per folder: policy -> label; a policy in several folders gets the folder's name."""
+    """Per folder: policy -> label; a policy in several folders gets the folder's tag."""
     seen: dict[str, int] = {}
     for frame in frames:
         for policy in frame["policy"].unique():
             seen[policy] = seen.get(policy, 0) + 1
-    return [{p: (f"{p} [{d.name}]" if seen[p] > 1 else str(p)) for p in f["policy"].unique()}
-            for f, d in zip(frames, dirs, strict=True)]
+    return [{p: (f"{p} [{tag}]" if seen[p] > 1 else str(p)) for p in f["policy"].unique()}
+            for f, tag in zip(frames, _folder_tags(dirs), strict=True)]
 
 
 def load_report_data(dirs: Sequence[Path]) -> ReportData:
     """Results and trajectories of the folders, with a ``label`` column per policy."""
     if not dirs:
         raise ReportError("no result folder given; expected DIR [DIR ...]")
+    resolved = [Path(d).resolve() for d in dirs]
+    repeated = next((d for i, d in enumerate(dirs) if resolved[i] in resolved[:i]), None)
+    if repeated is not None:  # its episodes would count twice
+        raise ReportError(f"{repeated}: given twice; expected each result folder once")
     results = [_read(Path(d) / "results.parquet", "results") for d in dirs]
     for d, frame in zip(dirs, results, strict=True):
         required = {"policy", "scenario", "episode_id", "success", "steps", "failure"}

@@ -156,6 +156,23 @@ def test_the_header_counts_policies_not_policy_and_rule_pairs(folders: tuple[Pat
     assert "8 episodes, 2 policies, 2 scenarios, from:" in single
 
 
+def test_folders_of_the_same_name_stay_apart(folders: tuple[Path, Path], tmp_path: Path,
+                                            capsys: pytest.CaptureFixture[str]) -> None:
+    """runs/a/eval and runs/b/eval: each policy keeps its own rows, labelled by as much of
+    the path as tells them apart; the same folder twice is an error (it would count its
+    episodes twice)."""
+    a, b = tmp_path / "a" / "eval", tmp_path / "b" / "eval"
+    shutil.copytree(folders[0], a)
+    shutil.copytree(folders[1], b)
+    data = load_report_data([a, b])
+    assert data.labels == ["rule [a/eval]", "random", "rule [b/eval]"]
+    counts = compare(data.results, ["label"]).set_index("label")["episodes"]
+    assert counts.to_dict() == {"rule [a/eval]": 4, "random": 4, "rule [b/eval]": 2}
+    assert main([str(a), str(a / ".." / "eval")]) == 2
+    assert f"{a / '..' / 'eval'}: given twice; expected each result folder once" in \
+        capsys.readouterr().err
+
+
 def test_a_report_out_that_is_a_folder_is_one_error(folders: tuple[Path, Path], tmp_path: Path,
                                                     capsys: pytest.CaptureFixture[str]) -> None:
     assert main([str(folders[0]), "--out", str(tmp_path)]) == 2
