@@ -169,12 +169,14 @@ def add_export_parser(subparsers: Any) -> argparse.ArgumentParser:
     what.add_argument("--ssp", type=Path, metavar="OUT.ssp",
                       help="the closed loop policy -> servo -> bolt as SSP 1.0")
     p.add_argument("--scenario", default=None,
-                   help="--ssp: scenario whose parameters the loop gets (default: the default)")
+                   help="--fmu, --ssp: scenario whose joint and station parameters the FMU's "
+                        "start values (and the loop) get (default: the default scenario)")
     p.add_argument("--pose", type=float, nargs=4, default=None,
                    metavar=("THETA_XZ", "THETA_YZ", "S_X", "S_Y"),
                    help="--ssp: initial bolt pose (deg, deg, mm, mm; default: the "
                         "scenario's episode of --seed)")
-    p.add_argument("--seed", type=int, default=0, help="--ssp: episode seed of the pose")
+    p.add_argument("--seed", type=int, default=None,
+                   help="--ssp: episode seed of the pose (default 0)")
     p.set_defaults(func=cmd_export)
     return p
 
@@ -183,14 +185,27 @@ def cmd_export(args: argparse.Namespace) -> int:
     """Run ``export`` and print what was written."""
     from agent import export
 
+    target = "--onnx" if args.onnx is not None else "--fmu" if args.fmu is not None else "--ssp"
+    applies = {"--scenario": ("--fmu", "--ssp"), "--pose": ("--ssp",), "--seed": ("--ssp",)}
+    for flag, targets in applies.items():  # a flag that does nothing is an error, not silence
+        if getattr(args, flag[2:]) is not None and target not in targets:
+            raise export.ExportError(f"{flag}: applies to {' and '.join(targets)} only, not "
+                                     f"to {target}")
+    if args.pose is not None and args.seed is not None:
+        raise export.ExportError("--pose and --seed: give one (--seed picks the scenario's "
+                                 "episode whose initial pose the loop starts from)")
     if args.onnx is not None:
         out = export.export_onnx(args.run_dir, args.onnx)
     elif args.fmu is not None:
-        out = export.export_fmu(args.run_dir, args.fmu)
+        from agent.ssp import load_export_scenario
+
+        scenario = None if args.scenario is None else load_export_scenario(args.scenario)
+        out = export.export_fmu(args.run_dir, args.fmu, scenario)
     else:
         from agent.ssp import export_ssp
 
-        out = export_ssp(args.run_dir, args.ssp, args.scenario, args.pose, args.seed)
+        out = export_ssp(args.run_dir, args.ssp, args.scenario, args.pose,
+                         0 if args.seed is None else args.seed)
     print(f"wrote {out}")
     return 0
 

@@ -421,11 +421,12 @@ def build_policy_fmu(files: dict[str, bytes], write: Callable[[Path], None]) -> 
         write(fmu)
 
 
-def export_fmu(run_dir: Path, out: Path) -> Path:
-    """``bolttwin export RUN_DIR --fmu OUT``."""
+def export_fmu(run_dir: Path, out: Path, scenario: Scenario | None = None) -> Path:
+    """``bolttwin export RUN_DIR --fmu OUT [--scenario FILE]``: the joint parameters' start
+    values are the scenario's (default: the default scenario's)."""
     ppo, algo = load_run(run_dir)
     check_fmu_exportable(run_dir, algo, "a policy FMU")
-    files = generated_sources(ppo, algo)
+    files = generated_sources(ppo, algo, scenario)
     with atomic_output(out, "--fmu") as tmp:
         build_policy_fmu(files, lambda fmu: shutil.copyfile(fmu, tmp))
     return out

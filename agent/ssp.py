@@ -16,6 +16,7 @@ communication step (10 ms) of servo lag, and cannot reproduce an episode (README
 
 from __future__ import annotations
 
+import math
 import zipfile
 from collections.abc import Mapping, Sequence
 from pathlib import Path
@@ -33,7 +34,7 @@ from agent.export import (
     load_run,
 )
 from twin.env import controller_parameters
-from twin.plant import bolt_parameters, fmu_dir, servo_parameters
+from twin.plant import bolt_parameters, fmu_dir, model_params, servo_parameters
 from twin.scenario import Scenario, ScenarioError, load_default_scenario, load_scenario
 
 ANNOTATION_TYPE = "org.bolttwin.master"
@@ -120,11 +121,26 @@ def ssd(step_s: float, stop_s: float, scenario_name: str) -> str:
 """
 
 
-def _scenario(spec: str | None) -> Scenario:
+def load_export_scenario(spec: str | None) -> Scenario:
+    """``--scenario`` of ``bolttwin export`` (None: the default scenario)."""
     try:
         return load_default_scenario() if spec is None else load_scenario(spec)
     except (OSError, ScenarioError) as err:
         raise ExportError(f"--scenario {spec}: {err}") from None
+
+
+def _check_pose(scenario: Scenario, pose: tuple[float, ...]) -> tuple[float, ...]:
+    """The pose, if the scenario's joint allows it (the bolt FMU would refuse it when the
+    loop is played, not when it is written)."""
+    shown = " ".join(f"{v:g}" for v in pose)
+    if not all(math.isfinite(v) for v in pose):
+        raise ExportError(f"--pose {shown}: expected four finite numbers (deg, deg, mm, mm)")
+    g = scenario.geometry()
+    if not g.pose_is_feasible(*pose, bearing_gap_mm=model_params(scenario).bearing_gap_mm):
+        raise ExportError(f"--pose {shown}: the shank would cut the hole wall (scenario "
+                          f"{scenario.source_name}: radial clearance "
+                          f"{g.radial_clearance_mm:.3g} mm, max tilt {g.max_tilt_deg:.2f} deg)")
+    return pose
 
 
 def _check_default_plant(scenario: Scenario) -> None:
@@ -159,9 +175,13 @@ def export_ssp(run_dir: Path, out: Path, scenario_path: str | None = None,
     """``bolttwin export RUN_DIR --ssp OUT [--scenario FILE] [--pose ...] [--seed S]``."""
     ppo, algo = load_run(run_dir)
     check_fmu_exportable(run_dir, algo, "the closed loop as SSP")
-    scenario = _scenario(scenario_path)
+    scenario = load_export_scenario(scenario_path)
     _check_default_plant(scenario)
-    pose = tuple(pose) if pose is not None else episode_pose(scenario, seed)
+    if pose is None:
+        if seed < 0:
+            raise ExportError(f"--seed {seed}: expected an integer >= 0")
+        pose = episode_pose(scenario, seed)
+    pose = _check_pose(scenario, tuple(map(float, pose)))
     files = generated_sources(ppo, algo, scenario)
     with atomic_output(out, "--ssp") as tmp:
         build_policy_fmu(files, lambda fmu: write_ssp(tmp, fmu, scenario, pose))
@@ -169,7 +189,7 @@ def export_ssp(run_dir: Path, out: Path, scenario_path: str | None = None,
 
 
 __all__ = ["ANNOTATION_TYPE", "COMPONENTS", "CONNECTIONS", "episode_pose", "export_ssp",
-           "loop_parameters", "ssd", "ssv", "write_ssp"]
+           "load_export_scenario", "loop_parameters", "ssd", "ssv", "write_ssp"]
 
 
 # --------------------------------------------------------------------------- running one

@@ -273,6 +273,58 @@ def test_export_errors_name_the_file_and_leave_nothing(
                                                           "empty-run"]
 
 
+def test_export_flags_that_do_nothing_and_impossible_poses_are_errors(
+        shaft_run: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """Each is refused before anything is built or written."""
+    run, ssp, onnx = str(shaft_run), str(tmp_path / "l.ssp"), str(tmp_path / "a.onnx")
+    m8 = str(Path(__file__).resolve().parents[2] / "scenarios" / "m8_fine.yaml")
+    cases = {
+        ("--fmu", str(tmp_path / "p.fmu"), "--pose", "0", "0", "0", "0"):
+            "--pose: applies to --ssp only, not to --fmu",
+        ("--onnx", onnx, "--seed", "2"): "--seed: applies to --ssp only, not to --onnx",
+        ("--onnx", onnx, "--scenario", m8):
+            "--scenario: applies to --fmu and --ssp only, not to --onnx",
+        ("--ssp", ssp, "--seed", "2", "--pose", "0", "0", "0", "0"): "--pose and --seed: give one",
+        ("--ssp", ssp, "--seed", "-1"): "--seed -1: expected an integer >= 0",
+        ("--ssp", ssp, "--pose", "nan", "0", "0", "0"):
+            "--pose nan 0 0 0: expected four finite numbers",
+        ("--ssp", ssp, "--pose", "10", "0", "0", "0"):
+            f"--pose 10 0 0 0: the shank would cut the hole wall (scenario "
+            f"{default_scenario_path()}: radial clearance 0.75 mm, max tilt 4.29 deg)",
+        ("--ssp", ssp, "--pose", "1", "1", "5", "0", "--scenario", m8):
+            f"--pose 1 1 5 0: the shank would cut the hole wall (scenario {m8}: radial "
+            "clearance 0.2 mm",
+    }
+    for args, message in cases.items():
+        assert message in _error(["export", run, *args], capsys), args
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_the_policy_fmu_starts_with_the_scenarios_parameters(
+        shaft_run: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """``--fmu --scenario FILE``: the joint's parameters' start values are that scenario's
+    (the default scenario's without it)."""
+    import xml.etree.ElementTree as ET
+
+    from agent import export
+    from twin.env import controller_parameters
+    from twin.scenario import load_scenario
+
+    built: list[dict[str, bytes]] = []
+    monkeypatch.setattr(export, "build_policy_fmu",
+                        lambda files, write: built.append(files))  # no compiler needed
+    m8 = Path(__file__).resolve().parents[2] / "scenarios" / "m8_fine.yaml"
+    assert cli.main(["export", str(shaft_run), "--fmu", str(tmp_path / "p.fmu"),
+                     "--scenario", str(m8)]) == 0
+    assert cli.main(["export", str(shaft_run), "--fmu", str(tmp_path / "q.fmu")]) == 0
+    for files, scenario in zip(built, (load_scenario(m8), load_default_scenario()),
+                               strict=True):
+        root = ET.fromstring(files["modelDescription.xml"])
+        start = {v.get("name"): float(v.find("Real").get("start"))  # type: ignore[union-attr]
+                 for v in root.iter("ScalarVariable") if v.get("causality") == "parameter"}
+        assert start == controller_parameters(scenario)
+
+
 def _slave(fmu: Path, folder: Path, **params: float) -> tuple[object, dict[str, int]]:
     """An instance of ``fmu`` unpacked into ``folder`` (a test's tmp_path: nothing is left
     in the system's temp dir), in initialisation mode with ``params`` set."""
