@@ -76,7 +76,7 @@ def add_train_parser(subparsers: Any) -> argparse.ArgumentParser:
 
 def cmd_train(args: argparse.Namespace) -> int:
     """Run ``train`` and print the learning-curve summary."""
-    from agent.train import train
+    from agent.train import TrainingInterrupted, train
 
     try:
         result = train(expand_scenarios(args.scenario), args.algo, args.steps, seed=args.seed,
@@ -86,9 +86,14 @@ def cmd_train(args: argparse.Namespace) -> int:
                        history=args.history, estimate=False if args.no_estimate else None,
                        acceptance=args.acceptance, ray_address=args.ray,
                        envs_per_worker=args.envs_per_worker)
-    except KeyboardInterrupt:
-        print("\ninterrupted; the checkpoint of the last update is kept: rerun with --resume "
-              "to continue", file=sys.stderr)
+    except TrainingInterrupted as stop:
+        print(f"\ninterrupted; the checkpoint of the last update is kept in {stop.run_dir}: "
+              "rerun with --resume to continue" if stop.resumable else
+              "\ninterrupted before the first update: nothing was kept to resume; rerun "
+              "without --resume", file=sys.stderr)
+        return 130
+    except KeyboardInterrupt:  # before the run started: nothing made
+        print("\ninterrupted", file=sys.stderr)
         return 130
     print("\n".join(summary_lines(result)))
     return 0

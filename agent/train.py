@@ -244,10 +244,13 @@ class _Run:
         for key in RESUME_KEYS:
             if stored.get(key) != self.settings[key]:
                 raise ValueError(f"{where}: {key} = {stored.get(key)!r}, this run asks for "
-                                 f"{self.settings[key]!r}: expected the same to resume")
+                                 f"{self.settings[key]!r}: expected the same to resume"
+                                 f"{_OTHER_RUN_DIR}")
         if data["algo"] != self.algo.to_dict():
-            raise ValueError(f"{where}: algorithm config {data['algo']!r} differs from "
-                             f"{self.algo.to_dict()!r}")
+            changes = "; ".join(f"{name} = {old!r}, this run asks for {new!r}" for name, old, new
+                                in _differences(data["algo"], self.algo.to_dict()))
+            raise ValueError(f"{where}: the algorithm differs ({changes}): expected the same "
+                             f"to resume{_OTHER_RUN_DIR}")
         if _current_dumps(data["scenario"]) != self._scenario_dumps():
             raise ValueError(f"{where}: a scenario of {self.settings['scenario_paths']} "
                              "changed since the checkpoint was written")
@@ -415,6 +418,8 @@ def train(scenario_path: str | os.PathLike[str] | Sequence[str | os.PathLike[str
         _loop(run, ppo, envs, eval_env, stop_after, progress)
         run.save_model(ppo)
         fresh_dir = False  # done: the folder is the run's
+    except KeyboardInterrupt:  # what the interrupt left: the finally below keeps or removes it
+        raise TrainingInterrupted(run_dir, run.checkpoint.exists()) from None
     finally:
         torch.set_num_threads(threads)
         for closable in (envs, eval_env, run.writer):
@@ -427,6 +432,27 @@ def train(scenario_path: str | os.PathLike[str] | Sequence[str | os.PathLike[str
     t = run.timing
     return TrainResult(run_dir, algo.name, seed, ppo.global_step, total_steps, run.metrics,
                        run.evals, t["wall_s"], t["env_s"], t["agent_s"], t["eval_s"], report)
+
+
+_OTHER_RUN_DIR = " (a run with other settings needs another --run-dir, or this one removed)"
+
+
+def _differences(old: Any, new: Any, name: str = "") -> list[tuple[str, Any, Any]]:
+    """The leaves where two nested dicts differ, as (dotted name, old, new)."""
+    if isinstance(old, dict) and isinstance(new, dict):
+        return [d for key in dict.fromkeys([*old, *new])
+                for d in _differences(old.get(key), new.get(key), f"{name}{key}.")]
+    return [] if old == new else [(name.rstrip("."), old, new)]
+
+
+class TrainingInterrupted(KeyboardInterrupt):
+    """Ctrl-C during :func:`train`. ``resumable``: the run folder keeps the checkpoint of
+    the last update (``--resume`` continues from it); else the interrupt came before the
+    first one and a fresh run's folder is removed."""
+
+    def __init__(self, run_dir: Path, resumable: bool) -> None:
+        super().__init__(str(run_dir))
+        self.run_dir, self.resumable = run_dir, resumable
 
 
 def default_envs_per_worker(num_envs: int) -> int:
@@ -639,5 +665,6 @@ def _postfix(row: dict[str, float], evals: list[dict[str, float]]) -> dict[str, 
     return out
 
 
-__all__ = ["EVAL_SEED_BASE", "WALL_CLOCK_COLUMNS", "TrainResult", "default_envs_per_worker",
-           "eval_merit", "evaluate", "is_best", "load_checkpoint", "make_twin_env", "train"]
+__all__ = ["EVAL_SEED_BASE", "WALL_CLOCK_COLUMNS", "TrainResult", "TrainingInterrupted",
+           "default_envs_per_worker", "eval_merit", "evaluate", "is_best", "load_checkpoint",
+           "make_twin_env", "train"]

@@ -435,7 +435,11 @@ def test_resume_refuses_other_settings_and_fresh_runs_refuse_a_used_folder(
     with pytest.raises(ValueError, match=r"checkpoint.pt.*seed = 1, this run asks for 2"):
         train(SCENARIO, "mappo_paper", TINY_STEPS, run_dir=tiny_run.run_dir, resume=True,
               **{**TINY_RUN, "seed": 2})
-    with pytest.raises(ValueError, match="algorithm config"):
+    # the fields that differ, not two whole configs
+    with pytest.raises(ValueError, match=r"the algorithm differs \(name = 'mappo_paper', this "
+                                         r"run asks for 'ppo_tree'; reward = 'adaptive', this "
+                                         r"run asks for 'linear'\): expected the same to resume "
+                                         r"\(a run with other settings needs another --run-dir"):
         train(SCENARIO, "ppo_tree", TINY_STEPS, run_dir=tiny_run.run_dir, resume=True,
               **TINY_RUN)
     with pytest.raises(ValueError, match=r"already holds checkpoint\.pt"):
@@ -475,6 +479,41 @@ def test_cli_parses_train_and_reports_errors_in_one_line(
                      "--steps", "-3"]) == 2
     assert capsys.readouterr().err.strip() == ("error: train: total_steps = -3: expected an "
                                                "integer >= 1")
+
+
+def test_cli_ctrl_c_says_whether_there_is_anything_to_resume(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
+        capsys: pytest.CaptureFixture[str]) -> None:
+    """Ctrl-C before the first update leaves no folder and says so (it used to promise a
+    checkpoint); after one, the message names the folder that --resume continues."""
+    import agent.train as training
+
+    def interrupt(*args: object, **kwargs: object) -> None:
+        raise KeyboardInterrupt
+
+    run_dir = tmp_path / "run"
+    argv = ["train", "--scenario", str(SCENARIO), "--algo", "ppo", "--steps", "128",
+            "--envs", "1", "--plant", "inprocess", "--eval-episodes", "0", "--no-progress",
+            "--run-dir", str(run_dir)]
+    with monkeypatch.context() as m:
+        m.setattr(training, "_start_rollouts", interrupt)
+        assert cli.main(argv) == 130
+    assert capsys.readouterr().err.strip() == ("interrupted before the first update: nothing "
+                                               "was kept to resume; rerun without --resume")
+    assert not run_dir.exists()
+    save = training._Run.save_checkpoint
+
+    def save_then_interrupt(self: Any, *args: Any) -> None:
+        save(self, *args)
+        raise KeyboardInterrupt
+
+    with monkeypatch.context() as m:
+        m.setattr(training._Run, "save_checkpoint", save_then_interrupt)
+        assert cli.main(argv) == 130
+    assert capsys.readouterr().err.strip() == (f"interrupted; the checkpoint of the last "
+                                               f"update is kept in {run_dir}: rerun with "
+                                               "--resume to continue")
+    assert cli.main([*argv, "--resume"]) == 0
 
 
 def test_cli_module_is_light_and_knows_every_algorithm() -> None:
