@@ -1,6 +1,7 @@
 """Policy FMU speed: the time of one ``fmi2DoStep`` of ``BoltPolicy`` (bolttwin export --fmu).
 
     .venv/bin/python bench/policy_fmu.py [--run RUN_DIR | --fmu FILE.fmu] [--calls 20000]
+                                         [--out bench/results/policy_fmu.json]
 
 Without ``--run``/``--fmu`` a tiny ``ppo_shaft`` run (the real 64-64 actor, briefly
 trained) is made in a temporary folder and exported. Each call is timed from Python through
@@ -95,6 +96,7 @@ def main() -> None:
     parser.add_argument("--fmu", type=Path, default=None, help="an exported policy FMU")
     parser.add_argument("--calls", type=int, default=20_000)
     parser.add_argument("--rounds", type=int, default=7)
+    parser.add_argument("--out", type=Path, default=OUT)
     args = parser.parse_args()
     with tempfile.TemporaryDirectory(prefix="bench-policy-fmu-") as tmp:
         fmu = args.fmu
@@ -110,13 +112,13 @@ def main() -> None:
               "machine": f"{platform.machine()} {platform.processor() or ''}".strip(),
               "workloads": rows,
               "target_met": rows["set inputs + decision"]["median_us"] <= TARGET_US}
-    OUT.parent.mkdir(parents=True, exist_ok=True)
-    OUT.write_text(json.dumps(result, indent=2) + "\n")
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    args.out.write_text(json.dumps(result, indent=2) + "\n")
     print(f"{'workload':<24} {'median us':>10} {'p99 us':>8}")
     for name, row in rows.items():
         print(f"{name:<24} {row['median_us']:>10.2f} {row['p99_us']:>8.2f}")
     print(f"target doStep <= {TARGET_US:g} us: {'met' if result['target_met'] else 'missed'}; "
-          f"wrote {OUT}")
+          f"wrote {args.out}")
 
 
 if __name__ == "__main__":
