@@ -130,10 +130,10 @@ class JointConfig(_Section):
     washer_stiffness_n_per_mm: float = Field(0.0, ge=0)
     """Axial stiffness of washer/gasket (0: rigid); a soft gasket is a few kN/mm."""
 
-    @field_validator("bolt_size")
+    @field_validator("bolt_size", mode="before")  # before: 12 gets the list too
     @classmethod
-    def _known_size(cls, size: str) -> str:
-        if size not in ISO4017_HEAD_MM:
+    def _known_size(cls, size: object) -> object:
+        if not isinstance(size, str) or size not in ISO4017_HEAD_MM:
             raise ValueError(f"expected one of {', '.join(ISO4017_HEAD_MM)} (ISO 4017 table)")
         return size
 
@@ -517,6 +517,16 @@ class Scenario(_Section):
                 f"the max tilt of a {geo.bolt_diameter_mm:g} mm shank in a "
                 f"{geo.hole_diameter_mm:g} mm hole through a {geo.plate_thickness_mm:g} mm plate")
         self._possible_offsets(geo)
+        # A tolerance the hole cannot tell apart from "anywhere" is a slip of unit or field
+        # (150 meant as um): every pose would pass it.
+        for field, tol, limit, what in (
+                ("offset_tol_mm", self.episode.offset_tol_mm, geo.radial_clearance_mm,
+                 f"the radial clearance ({geo.radial_clearance_mm:.4g} mm)"),
+                ("tilt_tol_deg", self.episode.tilt_tol_deg, geo.max_tilt_deg,
+                 f"the max tilt the clearance allows ({geo.max_tilt_deg:.3g} deg)")):
+            if not tol < limit:
+                raise ScenarioError.for_field(("episode", field), tol,
+                                              f"expected less than {what}")
         if self.episode.plan_within_travel and self.episode.rotation_model != "contact":
             raise ScenarioError.for_field(
                 ("episode", "plan_within_travel"), True,

@@ -287,6 +287,7 @@ def test_servo_substeps_per_communication_step_are_bounded(tmp_path: Path) -> No
     ("joint", "plate_thickness_mm", "thick", "expected a valid number"),
     ("joint", "friction_bearing", True, "expected a valid number"),
     ("joint", "clearance_class", "loose", "expected 'fine', 'medium' or 'coarse'"),
+    ("joint", "bolt_size", 12, "expected one of M6, M8, M10, M12, M14, M16, M20, M24"),
     ("episode", "max_steps", 0, "expected greater than or equal to 1"),
     ("episode", "max_steps", 2.5, "valid integer"),
     ("episode", "move_cost", 2.0, "expected less than or equal to 1"),
@@ -302,6 +303,11 @@ def test_servo_substeps_per_communication_step_are_bounded(tmp_path: Path) -> No
     ("station", "socket_stiffness_n_per_mm", float("inf"), "finite number"),
     # the in-process servo steps every sub-step: 5e-12 s hung it (2e9 a communication step)
     ("station", "servo_substep_s", 5e-12, "expected greater than or equal to 0.000001"),
+    # tolerances the hole cannot tell from "anywhere" (150 meant as um): every pose passed
+    ("episode", "offset_tol_mm", 150, "expected less than the radial clearance (0.75 mm)"),
+    ("episode", "offset_tol_mm", 0.75, "expected less than the radial clearance (0.75 mm)"),
+    ("episode", "tilt_tol_deg", 5.0, "expected less than the max tilt the clearance allows "
+                                     "(4.29 deg)"),
 ])
 def test_wrong_types_and_ranges(tmp_path: Path, section: str, field: str, value: object,
                                 expected: str) -> None:
@@ -388,7 +394,8 @@ def test_zero_ranges_give_the_nominal_pose() -> None:
 def test_sampling_gives_up_with_a_clear_error(monkeypatch: pytest.MonkeyPatch) -> None:
     # 0.02 mm clearance, offsets up to it: few draws fit the 0.01 mm margin, 3 are allowed.
     scn = Scenario(name="x", joint=JointConfig(hole_diameter_mm=12.04),
-                   initial_pose=InitialPoseConfig(tilt_max_deg=0.0, offset_max_mm=0.02))
+                   initial_pose=InitialPoseConfig(tilt_max_deg=0.0, offset_max_mm=0.02),
+                   episode=EpisodeConfig(offset_tol_mm=0.01, tilt_tol_deg=0.05))
     monkeypatch.setattr(scenario_module, "MAX_DRAWS", 3)
     rng = np.random.default_rng(0)
     with pytest.raises(ScenarioError, match="no feasible pose in 3 draws"):
