@@ -144,6 +144,11 @@ class ControllerFmuPolicy:
         return np.zeros(2, dtype=np.float32)
 
 
+#: Exported artefacts ``evaluate`` cannot play, by suffix.
+EXPORTS = {".onnx": "an ONNX actor (bolttwin export --onnx)",
+           ".ssp": "a closed loop as SSP (bolttwin export --ssp)"}
+
+
 def is_controller_spec(spec: str) -> bool:
     """Whether ``--policy`` names a controller FMU or a controller mapping file."""
     return Path(spec).suffix in {".fmu", ".yaml", ".yml"}
@@ -155,9 +160,14 @@ def run_spec(spec: str) -> tuple[Path, str]:
     path = Path(spec)
     if path.suffix == ".pt":
         if path.name not in MODEL_FILES:
-            raise PolicyError(f"{spec}: {path.name} is not a model file of a run; expected "
-                              f"a run folder or its {' or '.join(MODEL_FILES)}")
+            problem = "is not a model file of a run" if path.exists() else "no such file"
+            raise PolicyError(f"{spec}: {problem}; expected a run folder or its "
+                              f"{' or '.join(MODEL_FILES)}")
         return path.parent, path.name
+    if path.suffix in EXPORTS and path.is_file():  # what export writes, not what it plays
+        raise PolicyError(f"--policy = {spec!r}: {EXPORTS[path.suffix]}, which evaluate does "
+                          "not play; expected the run folder it was exported from (or, for a "
+                          "policy FMU, the .fmu)")
     return path, "model.pt"
 
 

@@ -385,8 +385,15 @@ def test_best_pt_is_the_policy_at_the_best_evaluation_and_survives_a_resume(
 def test_best_pt_specs_that_cannot_load_are_one_error(tiny_run: TrainResult,
                                                       tmp_path: Path) -> None:
     assert (tiny_run.run_dir / "best.pt").is_file()
-    with pytest.raises(PolicyError, match=r"other\.pt is not a model file of a run"):
+    with pytest.raises(PolicyError, match=r"checkpoint\.pt: is not a model file of a run"):
+        load_policy(str(tiny_run.run_dir / "checkpoint.pt"))
+    with pytest.raises(PolicyError, match=r"other\.pt: no such file; expected a run folder"):
         load_policy(str(tiny_run.run_dir / "other.pt"))
+    for name, what in (("policy.onnx", "an ONNX actor"), ("loop.ssp", "a closed loop as SSP")):
+        (tmp_path / name).write_bytes(b"")  # exported files: evaluate says what they are
+        with pytest.raises(PolicyError, match=f"{name}': {what} .*, which evaluate does not "
+                                              "play; expected the run folder"):
+            load_policy(str(tmp_path / name))
     run_dir = tmp_path / "noeval"
     train(SCENARIO, "ppo", 128, run_dir=run_dir, **{**TINY_RUN, "eval_episodes": 0})
     assert not (run_dir / "best.pt").exists()  # no evaluation, no best
