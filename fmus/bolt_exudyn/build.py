@@ -5,13 +5,28 @@ from __future__ import annotations
 
 import os
 import shutil
+import zipfile
 from pathlib import Path
 
+from fmpy import platform
 from pythonfmu.builder import FmuBuilder
 
 HERE = Path(__file__).resolve().parent
 ROOT = HERE.parent.parent
 MODEL_SOURCES = ("geometry.py", "bolt_model.py")
+
+
+def _keep_binaries(built: Path, target: Path, keep: str) -> None:
+    """``built`` without the binaries of platforms other than ``keep``: pythonfmu ships its
+    wrapper for Windows too, but the compiled contact law in the resources is built for
+    this platform only, so the FMU must not tell a tool that it runs elsewhere."""
+    with zipfile.ZipFile(built) as src, zipfile.ZipFile(target, "w") as dst:
+        for info in src.infolist():
+            parts = info.filename.split("/")
+            if parts[0] == "binaries" and len(parts) > 2 and parts[1] != keep:
+                continue
+            dst.writestr(info, src.read(info))  # same name, date and compression
+    built.unlink()
 
 
 def build_bolt(out_dir: Path, contact_library: Path) -> Path:
@@ -34,7 +49,7 @@ def build_bolt(out_dir: Path, contact_library: Path) -> Path:
     built = FmuBuilder.build_FMU(stage / "BoltExudyn.py", dest=stage / "BoltExudyn.fmu",
                                  project_files=[package], canGetAndSetFMUstate=True,
                                  canSerializeFMUstate=True, needsExecutionTool=True)
-    shutil.move(built, part)
+    _keep_binaries(Path(built), part, platform)
     target = out_dir / "BoltExudyn.fmu"
     os.replace(part, target)
     shutil.rmtree(stage)

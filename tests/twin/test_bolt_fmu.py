@@ -56,6 +56,20 @@ def test_fmpy_validate_reports_nothing(fmu_path) -> None:  # type: ignore[no-unt
     assert validate_fmu(str(fmu_path("BoltExudyn"))) == []
 
 
+def test_the_fmu_names_only_the_platform_its_contact_law_was_built_for(
+        fmu_path) -> None:  # type: ignore[no-untyped-def]
+    """pythonfmu packs its Windows wrapper too; the compiled law in the resources is this
+    platform's alone, so no other platform's binary may tell a tool the FMU runs there."""
+    import zipfile
+
+    from fmpy import platform
+
+    with zipfile.ZipFile(fmu_path("BoltExudyn")) as zf:
+        binaries = [n for n in zf.namelist() if n.startswith("binaries/")]
+        assert "resources/twin/bolt_contact.so" in zf.namelist()
+    assert binaries == [f"binaries/{platform}/BoltExudyn.so"]
+
+
 def test_fmu_trajectory_equals_in_process_model(bolt: CoSimFMU) -> None:
     start(bolt, POSE)
     via_fmu = fmu_run(bolt, 40)
