@@ -136,6 +136,22 @@ class ControllerFmuPolicy:
                               "FMU (bolttwin export --fmu) or a controller mapping file")
         self.controller = str(path.resolve())
         self.name = path.stem
+        self._check()
+
+    def _check(self) -> None:
+        """The FMU (or the mapping's) against the controller role now, before any episode
+        (the env would find a wrong FMU only when the first task builds its plant)."""
+        from twin.fmu import FMUError
+        from twin.mapping import MappingError, check_binding, open_fmu, resolve_binding
+        from twin.plant import fmu_dir
+
+        try:
+            binding = resolve_binding("controller", self.controller, fmu_dir(), Path.cwd())
+            with open_fmu(binding) as fmu:
+                check_binding(binding, fmu)
+        except (MappingError, FMUError) as err:
+            text = str(err).removeprefix("<default controller>: ")  # a .fmu: no mapping
+            raise PolicyError(f"--policy = {self.controller!r}: {text}") from None
 
     def reset(self, *, seed: int, scenario: Scenario) -> None:
         pass

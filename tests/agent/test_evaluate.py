@@ -308,6 +308,18 @@ def test_a_missing_run_folder_is_one_error(tmp_path: Path,
     assert str(missing) in err and "no such run folder" in err
 
 
+def test_an_fmu_that_cannot_play_the_controller_is_refused_when_loaded(
+        fmu_dir: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """ServoXY.fmu given as a controller: one error naming the --policy file and the missing
+    variable before any episode (it named an internal '<default controller>' binding once
+    the first task had started)."""
+    servo = fmu_dir / "ServoXY.fmu"
+    err = _error(["--policy", str(servo), "--scenarios", str(DEFAULT)], tmp_path, capsys)
+    assert err.strip() == (f"error: --policy = '{servo.resolve()}': inputs.theta_xz_deg -> "
+                           "'theta_xz_deg': no such variable in ServoXY.fmu")
+    assert not (tmp_path / "out").exists()
+
+
 def test_an_incomplete_or_corrupt_run_folder_is_one_error(
         tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     run = tmp_path / "run"
