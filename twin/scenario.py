@@ -415,10 +415,12 @@ class EpisodeConfig(_Section):
     max_steps: int = Field(40, ge=1, le=MAX_EPISODE_STEPS)
     """Environment steps before the episode is truncated (at most 10000)."""
     tilt_tol_deg: float = Field(0.25, gt=0)
-    """Success when both |theta_xz| and |theta_yz| are within this."""
+    """Success when both |theta_xz| and |theta_yz| are within this; less than the joint's
+    max tilt."""
     offset_tol_mm: float = Field(0.15, gt=0)
     """Success when the radial offset hypot(S_x, S_y) is within this (with the tilt
-    tolerance)."""
+    tolerance); less than the radial clearance (a tolerance as wide as the hole would pass
+    every pose)."""
     max_shaft_move_mm: float = Field(0.6, gt=0)
     """Largest shaft displacement commanded per environment step and axis."""
     max_tilt_step_deg: float = Field(2.0, gt=0)
