@@ -92,9 +92,6 @@ def cmd_train(args: argparse.Namespace) -> int:
               "\ninterrupted before the first update: nothing was kept to resume; rerun "
               "without --resume", file=sys.stderr)
         return 130
-    except KeyboardInterrupt:  # before the run started: nothing made
-        print("\ninterrupted", file=sys.stderr)
-        return 130
     print("\n".join(summary_lines(result)))
     return 0
 

@@ -17,7 +17,9 @@ from __future__ import annotations
 
 import argparse
 import os
+import signal
 import sys
+import threading
 from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
@@ -226,6 +228,7 @@ def main(argv: Sequence[str] | None = None,
     and exit code 2, never a traceback."""
     args = (parser or build_parser()).parse_args(argv)
     apply_table_flag(args)
+    previous = _end_on_sigterm()
     try:
         return int(args.func(args))
     # BoltModelError: the in-process plant's own (e.g. a stale compiled contact law); OSError:
@@ -233,6 +236,25 @@ def main(argv: Sequence[str] | None = None,
     except (ScenarioError, FMUError, BoltModelError, ValueError, OSError) as err:
         print(f"error: {err}", file=sys.stderr)
         return 2
+    except KeyboardInterrupt:  # commands that keep work say what they kept themselves
+        print("\ninterrupted", file=sys.stderr)
+        return 130
+    finally:
+        if previous is not None:
+            signal.signal(signal.SIGTERM, previous)
+
+
+def _interrupt(signum: int, frame: object) -> None:
+    raise KeyboardInterrupt
+
+
+def _end_on_sigterm() -> Any:
+    """SIGTERM (a scheduler's or ``kill``'s stop) ends a command as Ctrl-C does, so that
+    its clean-up runs: checkpoints kept, workers closed, FMU extractions removed. Returns
+    the handler it replaced (None off the main thread, where signals cannot be set)."""
+    if threading.current_thread() is not threading.main_thread():
+        return None
+    return signal.signal(signal.SIGTERM, _interrupt)
 
 
 if __name__ == "__main__":

@@ -523,6 +523,34 @@ def test_cli_ctrl_c_says_whether_there_is_anything_to_resume(
     assert cli.main([*argv, "--resume"]) == 0
 
 
+def test_sigterm_ends_training_like_ctrl_c(tmp_path: Path) -> None:
+    """A scheduler's SIGTERM: the interrupt message and exit 130, the workers closed and no
+    FMU extraction folder left behind (SIGTERM used to kill the process where it stood)."""
+    import os
+    import signal
+    import time
+
+    temp, run_dir = tmp_path / "tmp", tmp_path / "run"
+    temp.mkdir()
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "agent.cli", "train", "--scenario", str(SCENARIO), "--algo",
+         "ppo", "--steps", "100000", "--envs", "2", "--eval-episodes", "0", "--no-progress",
+         "--run-dir", str(run_dir)], stderr=subprocess.PIPE, text=True,
+        cwd=Path(__file__).resolve().parents[2], env={**os.environ, "TMPDIR": str(temp)})
+    deadline = time.monotonic() + 120
+    while not list(temp.glob("bolttwin-fmu-*")) and time.monotonic() < deadline:
+        time.sleep(0.2)  # the plant is up: the FMUs are extracted
+    time.sleep(2.0)
+    proc.send_signal(signal.SIGTERM)
+    _, err = proc.communicate(timeout=120)
+    # 130, or (-2) the death by SIGINT that CPython gives a `python -m` process when the
+    # interrupt was raised inside a string exec (a dataclass being made, say), even though
+    # it was caught; a shell reports 130 for both
+    assert proc.returncode in (130, -signal.SIGINT), err
+    assert "Traceback" not in err and err.strip().startswith("interrupted"), err
+    assert list(temp.glob("bolttwin-fmu-*")) == []
+
+
 def test_cli_module_is_light_and_knows_every_algorithm() -> None:
     code = "import sys, agent.cli; print('torch' in sys.modules)"
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
