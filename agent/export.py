@@ -170,6 +170,18 @@ def onnx_io(ppo: PPO) -> tuple[list[str], list[str]]:
     return inputs, outputs
 
 
+def onnx_feeds(ppo: PPO, obs: np.ndarray) -> dict[str, np.ndarray]:
+    """What the exported graph takes for raw observations ``obs`` (float32 [B, obs_dim]):
+    ``obs``, and for a run with a model prior the prior's advice (``prior_probs``,
+    ``prior_mean``) that the station's Python computes (``agent.prior``), ready for
+    ``onnxruntime.InferenceSession.run(None, feeds)``."""
+    obs = np.asarray(obs, dtype=np.float32)
+    advice = ppo._advice(torch.as_tensor(obs))
+    values = {"obs": obs, "prior_probs": advice.probs, "prior_mean": advice.mean}
+    inputs, _ = onnx_io(ppo)
+    return {name: np.asarray(values[name], dtype=np.float32) for name in inputs}
+
+
 def _example_inputs(ppo: PPO) -> tuple[Tensor, ...]:
     p, r = ppo.spec.dim, ppo.spec.mag_dim
     out = [torch.zeros(2, ppo.obs_dim)]
@@ -434,4 +446,4 @@ def export_fmu(run_dir: Path, out: Path, scenario: Scenario | None = None) -> Pa
 
 __all__ = ["DeterministicActor", "ExportError", "atomic_output", "build_policy_fmu",
            "export_fmu", "export_onnx", "fmu_blockers", "generated_sources", "load_run",
-           "onnx_bytes", "onnx_io"]
+           "onnx_bytes", "onnx_feeds", "onnx_io"]

@@ -21,6 +21,7 @@ from agent.export import (
     generated_sources,
     load_run,
     onnx_bytes,
+    onnx_feeds,
     onnx_io,
 )
 from agent.mappo import ALGORITHMS, make_agent
@@ -53,10 +54,9 @@ def _observations(layout: ObservationLayout, n: int, seed: int = 0) -> np.ndarra
 
 def _onnx_outputs(ppo: PPO, data: bytes, obs: np.ndarray) -> list[np.ndarray]:
     session = ort.InferenceSession(data, providers=["CPUExecutionProvider"])
-    inputs, _ = onnx_io(ppo)
-    advice = ppo._advice(torch.as_tensor(obs))
-    feeds = {"obs": obs, "prior_probs": advice.probs, "prior_mean": advice.mean}
-    return session.run(None, {k: np.asarray(feeds[k]) for k in inputs})
+    feeds = onnx_feeds(ppo, obs)
+    assert list(feeds) == onnx_io(ppo)[0]
+    return session.run(None, feeds)
 
 
 def _perturbed(ppo: PPO) -> PPO:
