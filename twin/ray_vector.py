@@ -56,6 +56,7 @@ from twin.vector import (
     StepResult,
     WorkerVectorEnv,
     lost_episode,
+    raised,
     replay_and_redo,
     stream_seed,
     worker_groups,
@@ -181,7 +182,7 @@ class _EnvActor(EnvGroup):
 
     def serve(self) -> None:
         """Answer the learner's commands until ``close`` (an env's exception ends it, and
-        reaches the learner through this task's result)."""
+        reaches the learner as the answer, :class:`twin.vector.EnvFailure`)."""
         conn = self._listener.accept()
         try:
             self.answer(conn)
@@ -269,9 +270,10 @@ class RayVectorEnv(WorkerVectorEnv):
             while not worker.conn.poll(POLL_S):
                 if self._ray.wait([worker.serving], timeout=0)[0]:  # a node gone silently
                     raise EOFError
-            return worker.conn.recv()
+            out = worker.conn.recv()
         except (EOFError, OSError):
             raise _Lost(self._death_reason(g)) from None
+        return raised(out)  # an env's exception is raised (a bug or a bad scenario, not a loss)
 
     def _call(self, g: int, command: str, data: Any) -> Any:
         self._send(g, command, data)

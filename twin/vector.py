@@ -27,6 +27,7 @@ import contextlib
 import logging
 import multiprocessing as mp
 import os
+import pickle
 import signal
 from collections.abc import Callable, Sequence
 from multiprocessing.connection import Connection
@@ -100,6 +101,28 @@ def worker_groups(num_envs: int, envs_per_worker: int) -> list[list[int]]:
             for k in range(0, num_envs, envs_per_worker)]
 
 
+class EnvFailure:
+    """An env's exception in a worker, on its way to the learner (:func:`raised`)."""
+
+    def __init__(self, error: BaseException) -> None:
+        self.error = error
+
+    @classmethod
+    def of(cls, exc: BaseException) -> EnvFailure:
+        try:  # the exception itself where it pickles, else its type and message
+            pickle.dumps(exc)
+        except Exception:
+            exc = RuntimeError(f"{type(exc).__name__}: {exc}")
+        return cls(exc)
+
+
+def raised(result: Any) -> Any:
+    """A worker's answer, or its env's exception raised here."""
+    if isinstance(result, EnvFailure):
+        raise result.error
+    return result
+
+
 class EnvGroup:
     """The envs of one worker (a process or a Ray actor), stepped one after the other on
     the learner's commands; several envs per worker share its IPC round trip and keep the
@@ -115,13 +138,20 @@ class EnvGroup:
             raise
 
     def answer(self, conn: Connection) -> None:
-        """Answer ``(command, data)`` messages on ``conn`` until ``close`` (an env's
-        exception ends the loop and, with it, the worker)."""
+        """Answer ``(command, data)`` messages on ``conn`` until ``close``. An env's
+        exception is sent back as an :class:`EnvFailure`, which the learner raises (a
+        scenario whose next pose the plant refuses is an error, not a lost worker to
+        replace), and ends the loop."""
         while True:
             command, data = conn.recv()
             if command == "close":
                 break
-            conn.send(getattr(self, command)(data))
+            try:
+                result = getattr(self, command)(data)
+            except Exception as exc:
+                conn.send(EnvFailure.of(exc))
+                break
+            conn.send(result)
 
     def spaces(self, _: Any = None) -> tuple[gym.Space[Any], gym.Space[Any]]:
         return self.envs[0].observation_space, self.envs[0].action_space
@@ -145,7 +175,12 @@ def _worker(pipe: Connection, factories: Sequence[EnvFactory]) -> None:
     # Ctrl-C goes to the whole process group: the parent handles it and closes the workers,
     # so a worker ignores it rather than dying mid-step with a traceback of its own.
     signal.signal(signal.SIGINT, signal.SIG_IGN)
-    group = EnvGroup(factories)
+    try:
+        group = EnvGroup(factories)
+    except Exception as exc:  # the learner raises it at its first call (not a lost worker)
+        pipe.send(EnvFailure.of(exc))
+        pipe.close()
+        return
     try:
         group.answer(pipe)
     finally:
@@ -243,8 +278,12 @@ class ProcessVectorEnv(WorkerVectorEnv):
         self.recovery: Callable[[int], dict[str, Any]] | None = None
         for g in range(len(self.groups)):
             self._pipes.append(self._start(g))
-        self._pipes[0].send(("spaces", None))
-        self._set_spaces(*self._pipes[0].recv())
+        try:
+            self._pipes[0].send(("spaces", None))
+            self._set_spaces(*raised(self._pipes[0].recv()))
+        except BaseException:  # an env that cannot be made: the other workers go too
+            self.close_extras()
+            raise
 
     def _start(self, g: int) -> Connection:
         """A worker process for group ``g``; returns its end of the pipe."""
@@ -275,9 +314,10 @@ class ProcessVectorEnv(WorkerVectorEnv):
         return self._new_streams(g)
 
     def _call(self, g: int, command: str, payload: Any) -> Any:
-        """One round trip to worker ``g``; a lost worker raises one of ``LOST``."""
+        """One round trip to worker ``g``; a lost worker raises one of ``LOST``, an env's
+        exception that exception."""
         self._pipes[g].send((command, payload))
-        return self._pipes[g].recv()
+        return raised(self._pipes[g].recv())
 
     def _new_streams(self, g: int) -> list[tuple[Any, dict[str, Any]]]:
         """Reset group ``g``'s envs, each from a new seed stream."""
@@ -307,6 +347,7 @@ class ProcessVectorEnv(WorkerVectorEnv):
                 out = self._pipes[g].recv()
             except (EOFError, ConnectionResetError):
                 out = lost(g)
+            out = raised(out)
             for i, result in zip(group, out, strict=True):
                 results[i] = result
         return results

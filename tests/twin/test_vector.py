@@ -32,6 +32,8 @@ class CountingEnv(gym.Env[np.ndarray, np.ndarray]):
             os.abort()
         if options.get("abort"):
             os.abort()
+        if options.get("refuse"):  # an env's own error, e.g. a pose its plant refuses
+            raise ValueError(f"pose {options['refuse']} refused")
         self.t = options.get("t", 0)  # a "replay" to step t
         info = {"seed": seed, **({"replay_error": "diverged"} if options.get("diverge") else {})}
         return np.array([self.t], np.float32), info
@@ -41,6 +43,10 @@ class CountingEnv(gym.Env[np.ndarray, np.ndarray]):
         if self.crash_at is not None and self.t == self.crash_at:
             os.abort()
         return np.array([self.t], np.float32), 1.0, self.t >= self.horizon, False, {}
+
+
+def refused_env() -> CountingEnv:
+    raise ValueError("scenario refused")
 
 
 @pytest.fixture()
@@ -117,6 +123,20 @@ def test_a_worker_lost_in_a_reset_gets_the_same_resets_again(tmp_path: Path) -> 
         assert obs[:, 0].tolist() == [0.0, 0.0, 0.0]
     finally:
         vec.close()
+
+
+def test_an_envs_exception_is_raised_here_not_taken_for_a_lost_worker() -> None:
+    """A worker crash is replaced; an env's exception (a scenario whose next pose the plant
+    refuses) is the same error in the learner, once, and the worker is not replaced."""
+    vec = ProcessVectorEnv([functools.partial(CountingEnv, 3)] * 3, envs_per_worker=2)
+    try:
+        with pytest.raises(ValueError, match=r"^pose 7 refused$"):
+            vec.reset(seed=10, options=[None, {"refuse": 7}, None])
+        assert vec.restarts == [0, 0, 0]
+    finally:
+        vec.close()
+    with pytest.raises(ValueError, match=r"^scenario refused$"):  # the env is not made
+        ProcessVectorEnv([refused_env])
 
 
 @pytest.mark.parametrize(("recovery", "cut", "restarts"), [
