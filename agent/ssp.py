@@ -132,14 +132,14 @@ def load_export_scenario(spec: str | None) -> Scenario:
 def _check_pose(scenario: Scenario, pose: tuple[float, ...]) -> tuple[float, ...]:
     """The pose, if the scenario's joint allows it (the bolt FMU would refuse it when the
     loop is played, not when it is written)."""
-    shown = " ".join(f"{v:g}" for v in pose)
+    shown = " ".join(f"{v:.10g}" for v in pose)  # 0.7500001 is not 0.75
     if not all(math.isfinite(v) for v in pose):
         raise ExportError(f"--pose {shown}: expected four finite numbers (deg, deg, mm, mm)")
     g = scenario.geometry()
     if not g.pose_is_feasible(*pose, bearing_gap_mm=model_params(scenario).bearing_gap_mm):
         raise ExportError(f"--pose {shown}: the shank would cut the hole wall (scenario "
                           f"{scenario.source_name}: radial clearance "
-                          f"{g.radial_clearance_mm:.3g} mm, max tilt {g.max_tilt_deg:.2f} deg)")
+                          f"{g.radial_clearance_mm:.6g} mm, max tilt {g.max_tilt_deg:.6g} deg)")
     return pose
 
 

@@ -53,7 +53,7 @@ import exudyn.itemInterface as eii
 import numpy as np
 from exudyn.rigidBodyUtilities import InertiaCylinder, RotationMatrix2RotXYZ
 
-from twin.geometry import STEEL_DENSITY_KG_M3, JointGeometry, Pose
+from twin.geometry import PLACED_BEARING_GAP_MM, STEEL_DENSITY_KG_M3, JointGeometry, Pose
 
 MM = 1e-3
 GRAVITY_M_S2 = 9.81
@@ -98,7 +98,7 @@ class BoltModelParams:
     washer_stiffness_n_per_mm: float = 0.0
     """Axial stiffness of the washer/gasket under the head, in series with the bearing
     contact (0: rigid or none)."""
-    bearing_gap_mm: float = 0.01
+    bearing_gap_mm: float = PLACED_BEARING_GAP_MM
     """Height of the head's lowest rim point above the plate as placed (the socket holds
     the bolt just clear: a contact starting exactly at zero gap chatters)."""
     n_bearing_points: int = 8

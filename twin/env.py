@@ -258,7 +258,7 @@ class BoltPostureEnv(gym.Env[np.ndarray, Any]):
         self._select(index)
         if "pose" in options:
             pose = BoltPose(*map(float, options["pose"]))
-            if not self.geometry.pose_is_feasible(*pose):
+            if not self.geometry.pose_is_feasible(*pose, bearing_gap_mm=BEARING_GAP_MM):
                 raise ValueError(f"options['pose'] = {tuple(pose)}: the shank would cut the "
                                  f"hole wall (clearance {self.geometry.radial_clearance_mm} mm)")
         else:
@@ -268,8 +268,14 @@ class BoltPostureEnv(gym.Env[np.ndarray, Any]):
         except (BoltModelError, FMUError) as err:  # e.g. a mapping's parameter the FMU refuses
             at = ", ".join(f"{name} {value:.4g}" for name, value in zip(pose._fields, pose,
                                                                          strict=True))
-            raise ScenarioError(f"{self.scenario.source_name}: the plant does not initialise "
-                                f"at the initial pose ({at}): {err}") from None
+            # a controller FMU's own failure is its file's (or mapping's), not the scenario's
+            where = (f"{self.controller}: the controller does not initialise in "
+                     f"{self.scenario.source_name}" if self.controller is not None and
+                     "controller" in (getattr(err, "component", None), getattr(err, "fmu", None))
+                     else
+                     f"{self.scenario.source_name}: the plant does not initialise")
+            detail = " ".join(str(err).split())  # an FMU's message may span lines
+            raise ScenarioError(f"{where} at the initial pose ({at}): {detail}") from None
         self._head0 = np.array(pose[2:])
         self._setpoint = np.zeros(2)
         self._travel_limited = False

@@ -73,6 +73,11 @@ ISO273_HOLE_MM: dict[str, dict[str, float]] = {
 }
 
 STEEL_DENSITY_KG_M3 = 7850.0
+#: Height of the head's lowest rim point above the bearing plane as the twin places a bolt
+#: (mm): the socket holds it just clear (a contact starting at zero gap chatters). Whether
+#: an initial pose is possible is judged at this gap everywhere (scenario tables, reset
+#: options, exports) as the bolt model judges it.
+PLACED_BEARING_GAP_MM = 0.01
 
 
 def nominal_diameter_mm(size: str) -> float:

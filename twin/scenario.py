@@ -33,6 +33,7 @@ from pydantic import (
 from twin.geometry import (
     ISO273_HOLE_MM,
     ISO4017_HEAD_MM,
+    PLACED_BEARING_GAP_MM,
     POSE_FIELDS,
     ClearanceClass,
     JointGeometry,
@@ -338,7 +339,7 @@ def load_pose_table(path: Path, geometry: JointGeometry, field: str = "initial_p
                             f"{_show(frame.iloc[row][POSE_COLUMNS[col]], 40)}: expected a number")
     poses = values.to_numpy(dtype=float)
     for i, pose in enumerate(poses):
-        if not geometry.pose_is_feasible(*pose):
+        if not geometry.pose_is_feasible(*pose, bearing_gap_mm=PLACED_BEARING_GAP_MM):
             raise ScenarioError(
                 f"{path}: row {i + 1} = {tuple(pose)}: the shank would cut the hole wall "
                 f"(radial clearance {geometry.radial_clearance_mm:.3g} mm, max tilt "
@@ -523,9 +524,9 @@ class Scenario(_Section):
         # (150 meant as um): every pose would pass it.
         for field, tol, limit, what in (
                 ("offset_tol_mm", self.episode.offset_tol_mm, geo.radial_clearance_mm,
-                 f"the radial clearance ({geo.radial_clearance_mm:.4g} mm)"),
+                 f"the radial clearance ({geo.radial_clearance_mm:.6g} mm)"),
                 ("tilt_tol_deg", self.episode.tilt_tol_deg, geo.max_tilt_deg,
-                 f"the max tilt the clearance allows ({geo.max_tilt_deg:.3g} deg)")):
+                 f"the max tilt the clearance allows ({geo.max_tilt_deg:.6g} deg)")):
             if not tol < limit:
                 raise ScenarioError.for_field(("episode", field), tol,
                                               f"expected less than {what}")

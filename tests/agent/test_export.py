@@ -224,6 +224,25 @@ def _error(argv: list[str], capsys: pytest.CaptureFixture[str]) -> str:
     return capsys.readouterr().err
 
 
+def test_a_controller_that_refuses_its_parameters_is_blamed_not_the_scenario(
+        policy_fmu: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """A controller mapping whose fixed parameter the FMU refuses when it initialises: the
+    error names the mapping file (it named the scenario, which was not at fault)."""
+    mapping = tmp_path / "controller.yaml"
+    mapping.write_text(
+        f"role: controller\nfmu: {policy_fmu}\n"
+        "inputs:\n" + "".join(f"  {n}: {{variable: {n}}}\n" for n in (
+            "theta_xz_deg", "theta_yz_deg", "s_x_mm", "s_y_mm"))
+        + "outputs:\n  x_set_mm: {variable: x_set_mm}\n  y_set_mm: {variable: y_set_mm}\n"
+        "parameters:\n  sample_period_s: -1.0\n")
+    err = _error(["evaluate", "--policy", str(mapping), "--scenarios", str(SCENARIO),
+                  "--episodes", "1", "--workers", "0", "--out", str(tmp_path / "eval"),
+                  "--no-progress"], capsys)
+    assert err.startswith(f"error: {mapping}: the controller does not initialise in "
+                          f"{SCENARIO} at the initial pose (theta_xz_deg "), err
+    assert "controller: fmi2ExitInitializationMode returned Error" in err
+
+
 def _run_with(shaft_run: Path, tmp_path: Path, **algo: object) -> Path:
     """A copy of the run whose model.pt records other algorithm settings."""
     run = tmp_path / "other-run"
@@ -290,7 +309,7 @@ def test_export_flags_that_do_nothing_and_impossible_poses_are_errors(
             "--pose nan 0 0 0: expected four finite numbers",
         ("--ssp", ssp, "--pose", "10", "0", "0", "0"):
             f"--pose 10 0 0 0: the shank would cut the hole wall (scenario "
-            f"{default_scenario_path()}: radial clearance 0.75 mm, max tilt 4.29 deg)",
+            f"{default_scenario_path()}: radial clearance 0.75 mm, max tilt 4.28915 deg)",
         ("--ssp", ssp, "--pose", "1", "1", "5", "0", "--scenario", m8):
             f"--pose 1 1 5 0: the shank would cut the hole wall (scenario {m8}: radial "
             "clearance 0.2 mm",

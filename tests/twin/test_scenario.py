@@ -306,8 +306,8 @@ def test_servo_substeps_per_communication_step_are_bounded(tmp_path: Path) -> No
     # tolerances the hole cannot tell from "anywhere" (150 meant as um): every pose passed
     ("episode", "offset_tol_mm", 150, "expected less than the radial clearance (0.75 mm)"),
     ("episode", "offset_tol_mm", 0.75, "expected less than the radial clearance (0.75 mm)"),
-    ("episode", "tilt_tol_deg", 5.0, "expected less than the max tilt the clearance allows "
-                                     "(4.29 deg)"),
+    ("episode", "tilt_tol_deg", 4.2894, "expected less than the max tilt the clearance "
+                                        "allows (4.28915 deg)"),
 ])
 def test_wrong_types_and_ranges(tmp_path: Path, section: str, field: str, value: object,
                                 expected: str) -> None:
