@@ -16,7 +16,8 @@ the first folder) plus the PNGs in the first folder's ``report/``:
 * tables comparing the policies (success rate with CI, mean moves, mean final errors, jam
   and false-accept rate), overall and per scenario.
 
-A policy that appears in several folders is labelled ``policy [folder name]``; where the
+A policy that appears in several folders is labelled ``policy [folder]``: the folder's name,
+or as much of its path as tells two folders of that name apart; where the
 results hold both acceptance rules (``bolttwin evaluate --acceptance both``) each policy
 is shown under each, ``policy (true-state acceptance)`` and ``policy (measured
 acceptance)``; the sources list names what each policy was (built-in controller or the
@@ -37,7 +38,7 @@ import math
 import sys
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
-from pathlib import Path
+from pathlib import Path, PurePath
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
@@ -159,13 +160,19 @@ def _read(path: Path, what: str) -> pd.DataFrame:
 
 def _folder_tags(dirs: Sequence[Path]) -> list[str]:
     """A name per folder, told apart: the folder's name, or as many of its last path parts
-    as it takes (``runs/a/eval`` and ``runs/b/eval``: ``a/eval``, ``b/eval``)."""
+    as it takes (``runs/a/eval`` and ``runs/b/eval``: ``a/eval``, ``b/eval``); a folder whose
+    name no other shares keeps its name alone."""
     parts = [Path(d).resolve().parts for d in dirs]
-    for n in range(1, max(map(len, parts)) + 1):
-        tags = ["/".join(p[-n:]) for p in parts]
-        if len(set(tags)) == len(tags):
-            return tags
-    return ["/".join(p) for p in parts]  # unreachable: load_report_data refuses repeats
+
+    def tail(p: tuple[str, ...], n: int) -> str:
+        return str(PurePath(*p[-n:]))
+
+    tags = []
+    for p in parts:  # the shortest tail no other folder has (repeats are refused before)
+        n = next(n for n in range(1, len(p) + 1)
+                 if all(tail(q, n) != tail(p, n) for q in parts if q != p))
+        tags.append(tail(p, n))
+    return tags
 
 
 def _labels(frames: Sequence[pd.DataFrame], dirs: Sequence[Path]) -> list[dict[str, str]]:

@@ -241,11 +241,11 @@ class _Run:
         """``ValueError`` naming the checkpoint and the first setting that differs."""
         where = f"checkpoint {str(self.checkpoint)!r}"
         stored = data["run"]
-        for key in RESUME_KEYS:
-            if stored.get(key) != self.settings[key]:
-                raise ValueError(f"{where}: {key} = {stored.get(key)!r}, this run asks for "
-                                 f"{self.settings[key]!r}: expected the same to resume"
-                                 f"{_OTHER_RUN_DIR}")
+        differ = [f"{key} = {stored.get(key)!r}, this run asks for {self.settings[key]!r}"
+                  for key in RESUME_KEYS if stored.get(key) != self.settings[key]]
+        if differ:
+            raise ValueError(f"{where}: {'; '.join(differ)}: expected the same to resume"
+                             f"{_OTHER_RUN_DIR}")
         if data["algo"] != self.algo.to_dict():
             changes = "; ".join(f"{name} = {old!r}, this run asks for {new!r}" for name, old, new
                                 in _differences(data["algo"], self.algo.to_dict()))

@@ -168,6 +168,12 @@ def test_folders_of_the_same_name_stay_apart(folders: tuple[Path, Path], tmp_pat
     assert data.labels == ["rule [a/eval]", "random", "rule [b/eval]"]
     counts = compare(data.results, ["label"]).set_index("label")["episodes"]
     assert counts.to_dict() == {"rule [a/eval]": 4, "random": 4, "rule [b/eval]": 2}
+    # only the folders whose names clash grow
+    c, d, other = tmp_path / "c" / "eval", tmp_path / "x" / "d" / "eval", tmp_path / "other"
+    for folder in (c, d, other):
+        shutil.copytree(folders[1], folder)
+    tags = load_report_data([c, d, other]).labels
+    assert tags == ["rule [c/eval]", "rule [d/eval]", "rule [other]"], tags
     assert main([str(a), str(a / ".." / "eval")]) == 2
     assert f"{a / '..' / 'eval'}: given twice; expected each result folder once" in \
         capsys.readouterr().err

@@ -439,9 +439,13 @@ def test_a_checkpoint_from_before_a_new_scenario_field_still_resumes(
 
 def test_resume_refuses_other_settings_and_fresh_runs_refuse_a_used_folder(
         tiny_run: TrainResult) -> None:
-    with pytest.raises(ValueError, match=r"checkpoint.pt.*seed = 1, this run asks for 2"):
+    with pytest.raises(ValueError, match=r"checkpoint.pt.*seed = 1, this run asks for 2: "):
         train(SCENARIO, "mappo_paper", TINY_STEPS, run_dir=tiny_run.run_dir, resume=True,
               **{**TINY_RUN, "seed": 2})
+    with pytest.raises(ValueError, match=r"seed = 1, this run asks for 2; eval_episodes = 4, "
+                                         r"this run asks for 3: expected the same"):
+        train(SCENARIO, "mappo_paper", TINY_STEPS, run_dir=tiny_run.run_dir, resume=True,
+              **{**TINY_RUN, "seed": 2, "eval_episodes": 3})  # every one that differs
     # the fields that differ, not two whole configs
     with pytest.raises(ValueError, match=r"the algorithm differs \(name = 'mappo_paper', this "
                                          r"run asks for 'ppo_tree'; reward = 'adaptive', this "
