@@ -94,6 +94,18 @@ def test_pose_table_impossible_row(tmp_path: Path) -> None:
         load_scenario(_table_scenario(tmp_path, bad))
 
 
+def test_a_table_row_the_plant_would_refuse_is_refused_when_loaded(tmp_path: Path) -> None:
+    """-4 deg with -0.951 mm clears the wall with the head on the plate, not at the gap the
+    twin places it at: the bolt model refused it at the episode's reset, after
+    check-scenario had passed the table."""
+    bad = POSES.copy()
+    bad.loc[1] = [-4.0, 0.0, -0.951, 0.0]
+    assert load_default_scenario().geometry().pose_is_feasible(*bad.loc[1])  # without the gap
+    with pytest.raises(ScenarioError, match=r"row 2 = \(-4\.0, 0\.0, -0\.951, 0\.0\): the "
+                                            r"shank would cut the hole wall"):
+        load_scenario(_table_scenario(tmp_path, bad))
+
+
 def test_pose_table_missing_file(tmp_path: Path) -> None:
     path = tmp_path / "s.yaml"
     path.write_text("name: t\ninitial_pose:\n  distribution: table\n  table: nowhere.csv\n")
