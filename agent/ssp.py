@@ -132,7 +132,7 @@ def load_export_scenario(spec: str | None) -> Scenario:
 def _check_pose(scenario: Scenario, pose: tuple[float, ...]) -> tuple[float, ...]:
     """The pose, if the scenario's joint allows it (the bolt FMU would refuse it when the
     loop is played, not when it is written)."""
-    shown = " ".join(f"{v:.10g}" for v in pose)  # 0.7500001 is not 0.75
+    shown = " ".join(map(repr, pose))  # the shortest text that is this float: not 0.75
     if not all(math.isfinite(v) for v in pose):
         raise ExportError(f"--pose {shown}: expected four finite numbers (deg, deg, mm, mm)")
     g = scenario.geometry()

@@ -259,8 +259,10 @@ class BoltPostureEnv(gym.Env[np.ndarray, Any]):
         if "pose" in options:
             pose = BoltPose(*map(float, options["pose"]))
             if not self.geometry.pose_is_feasible(*pose, bearing_gap_mm=BEARING_GAP_MM):
+                g = self.geometry
                 raise ValueError(f"options['pose'] = {tuple(pose)}: the shank would cut the "
-                                 f"hole wall (clearance {self.geometry.radial_clearance_mm} mm)")
+                                 f"hole wall (radial clearance {g.radial_clearance_mm:.6g} mm, "
+                                 f"max tilt {g.max_tilt_deg:.6g} deg)")
         else:
             pose = BoltPose(*self.scenario.sample_initial_pose(self.np_random))
         try:

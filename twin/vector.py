@@ -171,10 +171,18 @@ class EnvGroup:
         self.envs.clear()
 
 
+def _stop(signum: int, frame: object) -> None:
+    raise SystemExit(128 + signum)
+
+
 def _worker(pipe: Connection, factories: Sequence[EnvFactory]) -> None:
     # Ctrl-C goes to the whole process group: the parent handles it and closes the workers,
     # so a worker ignores it rather than dying mid-step with a traceback of its own.
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    # SIGTERM (the parent's terminate, or a stop sent to the whole group by a scheduler)
+    # ends the worker through the finally below, which closes its envs and so removes
+    # their FMU extraction folders (the default action left them behind).
+    signal.signal(signal.SIGTERM, _stop)
     try:
         group = EnvGroup(factories)
     except Exception as exc:  # the learner raises it at its first call (not a lost worker)
@@ -388,4 +396,7 @@ class ProcessVectorEnv(WorkerVectorEnv):
         for proc, group in zip(self._procs, self.groups, strict=True):
             proc.join(timeout=5 * len(group))
             if proc.is_alive():
-                proc.terminate()
+                proc.terminate()  # it cleans up on SIGTERM, unless stuck in native code
+                proc.join(timeout=5)
+            if proc.is_alive():
+                proc.kill()

@@ -306,12 +306,12 @@ def test_export_flags_that_do_nothing_and_impossible_poses_are_errors(
         ("--ssp", ssp, "--seed", "2", "--pose", "0", "0", "0", "0"): "--pose and --seed: give one",
         ("--ssp", ssp, "--seed", "-1"): "--seed -1: expected an integer >= 0",
         ("--ssp", ssp, "--pose", "nan", "0", "0", "0"):
-            "--pose nan 0 0 0: expected four finite numbers",
+            "--pose nan 0.0 0.0 0.0: expected four finite numbers",
         ("--ssp", ssp, "--pose", "10", "0", "0", "0"):
-            f"--pose 10 0 0 0: the shank would cut the hole wall (scenario "
+            f"--pose 10.0 0.0 0.0 0.0: the shank would cut the hole wall (scenario "
             f"{default_scenario_path()}: radial clearance 0.75 mm, max tilt 4.28915 deg)",
         ("--ssp", ssp, "--pose", "1", "1", "5", "0", "--scenario", m8):
-            f"--pose 1 1 5 0: the shank would cut the hole wall (scenario {m8}: radial "
+            f"--pose 1.0 1.0 5.0 0.0: the shank would cut the hole wall (scenario {m8}: radial "
             "clearance 0.2 mm",
     }
     for args, message in cases.items():

@@ -139,6 +139,32 @@ def test_an_envs_exception_is_raised_here_not_taken_for_a_lost_worker() -> None:
         ProcessVectorEnv([refused_env])
 
 
+def test_a_worker_stopped_by_sigterm_removes_its_fmu_folders(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """A stop sent to the whole process group (systemd, Slurm, kill -TERM -PGID) reaches
+    the workers too: each closes its envs first, so no FMU extraction folder stays."""
+    import signal
+    import time
+
+    from twin.env import BoltPostureEnv
+
+    monkeypatch.setenv("TMPDIR", str(tmp_path))  # the workers' temp dir
+    vec = ProcessVectorEnv([BoltPostureEnv] * 2, envs_per_worker=2)
+    try:
+        vec.reset(seed=0)
+        pid = vec.worker_pids()[0]
+        assert len(list(tmp_path.glob(f"bolttwin-fmu-{pid}-*"))) == 4  # 2 envs x 2 FMUs
+        os.kill(pid, signal.SIGTERM)
+        vec._procs[0].join(timeout=30)
+        assert vec._procs[0].exitcode == 128 + signal.SIGTERM
+        deadline = time.monotonic() + 10
+        while list(tmp_path.glob("bolttwin-fmu-*")) and time.monotonic() < deadline:
+            time.sleep(0.1)
+        assert list(tmp_path.glob("bolttwin-fmu-*")) == []
+    finally:
+        vec.close()
+
+
 @pytest.mark.parametrize(("recovery", "cut", "restarts"), [
     ({"seed": 11, "options": {"t": 2}}, False, 1),  # replayed (past its abort), step redone
     ({"seed": 11, "options": {"diverge": True}}, True, 1),  # the replay did not reproduce
