@@ -144,7 +144,11 @@ _ENVS: dict[tuple[Any, ...], Any] = {}
 
 
 def _limit_threads() -> None:
-    """One compute thread per worker process (K workers share the cores)."""
+    """One compute thread per worker process (K workers share the cores); a SIGTERM to
+    the process group ends a worker through its exit handlers, which close its envs."""
+    from twin.vector import exit_on_sigterm
+
+    exit_on_sigterm()
     os.environ.setdefault("OMP_NUM_THREADS", "1")
     if "torch" in sys.modules:
         sys.modules["torch"].set_num_threads(1)

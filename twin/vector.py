@@ -175,14 +175,19 @@ def _stop(signum: int, frame: object) -> None:
     raise SystemExit(128 + signum)
 
 
+def exit_on_sigterm() -> None:
+    """In a worker process: SIGTERM (the parent's terminate, or a stop sent to the whole
+    process group by a scheduler) raises ``SystemExit``, so the worker's clean-up (finally
+    blocks, exit handlers) closes its envs and removes their FMU extraction folders; the
+    default action left them behind."""
+    signal.signal(signal.SIGTERM, _stop)
+
+
 def _worker(pipe: Connection, factories: Sequence[EnvFactory]) -> None:
     # Ctrl-C goes to the whole process group: the parent handles it and closes the workers,
     # so a worker ignores it rather than dying mid-step with a traceback of its own.
     signal.signal(signal.SIGINT, signal.SIG_IGN)
-    # SIGTERM (the parent's terminate, or a stop sent to the whole group by a scheduler)
-    # ends the worker through the finally below, which closes its envs and so removes
-    # their FMU extraction folders (the default action left them behind).
-    signal.signal(signal.SIGTERM, _stop)
+    exit_on_sigterm()  # through the finally below, which closes the envs
     try:
         group = EnvGroup(factories)
     except Exception as exc:  # the learner raises it at its first call (not a lost worker)

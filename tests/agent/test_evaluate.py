@@ -416,3 +416,33 @@ def test_fmu_plant_matches_the_in_process_plant(fmu_dir: Path, tmp_path: Path) -
     np.testing.assert_allclose(fmu[[f"final_{n}" for n in POSE]].to_numpy(float),
                                inprocess[[f"final_{n}" for n in POSE]].to_numpy(float),
                                atol=1e-6)
+
+
+def test_a_stop_sent_to_the_process_group_leaves_no_fmu_folders(tmp_path: Path) -> None:
+    """systemd, Slurm or kill -TERM -PGID stop the parent and its workers together: every
+    process closes its envs on the way out, so no FMU extraction folder stays."""
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    temp = tmp_path / "tmp"
+    temp.mkdir()
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "agent.cli", "evaluate", "--policy", "geometric", "--scenarios",
+         str(DEFAULT), "--episodes", "400", "--workers", "2", "--no-progress", "--out",
+         str(tmp_path / "out")], stderr=subprocess.PIPE, text=True, cwd=REPO,
+        env={**os.environ, "TMPDIR": str(temp)}, start_new_session=True)
+    deadline = time.monotonic() + 120
+    while len(list(temp.glob("bolttwin-fmu-*"))) < 4 and time.monotonic() < deadline:
+        time.sleep(0.2)  # both workers have their plants
+    time.sleep(1.0)
+    os.killpg(proc.pid, signal.SIGTERM)
+    _, err = proc.communicate(timeout=120)
+    assert proc.returncode in (130, -signal.SIGINT), err  # see test_train's SIGTERM test
+    assert "Traceback" not in err, err
+    deadline = time.monotonic() + 10
+    while list(temp.glob("bolttwin-fmu-*")) and time.monotonic() < deadline:
+        time.sleep(0.1)  # a worker may still be finishing its exit handlers
+    assert list(temp.glob("bolttwin-fmu-*")) == []
