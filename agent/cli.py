@@ -139,6 +139,9 @@ def summary_lines(result: TrainResult) -> list[str]:
                          f"{_fmt(e['eval/mean_steps'], '5.1f'):>5}  "
                          f"{_fmt(e['eval/final_tilt_deg'], '8.3f'):>8}  "
                          f"{_fmt(e['eval/final_offset_mm'], '9.3f'):>9}")
+        if int(result.evals[0]["global_step"]) == 0:  # why a run can succeed from the start
+            lines.append("  (step 0: the policy before any update; with a model prior, e.g. "
+                         "mappo's, it starts at the prior's behaviour)")
         for threshold in (0.9, 0.95):
             step = result.steps_to_success(threshold)
             lines.append(f"  held-out success >= {threshold:.0%}: "

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import csv
+import dataclasses
 import functools
 import json
 import logging
@@ -582,6 +583,9 @@ def test_summary_shows_the_learning_curve() -> None:
     assert "92%" in text
     assert "best evaluation: step 20000, 100% in 10.0 moves (kept as best.pt" in text
     assert "bolttwin evaluate --policy runs/x/best.pt" in text
+    assert "(step 0: the policy before any update; with a model prior" in text
+    later = dataclasses.replace(result, evals=evals[1:])  # no evaluation at step 0: no note
+    assert "step 0:" not in "\n".join(cli.summary_lines(later))
 
 
 def test_cli_ray_with_an_unreachable_address_is_one_error_and_leaves_no_folder(
