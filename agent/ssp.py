@@ -138,8 +138,7 @@ def _check_pose(scenario: Scenario, pose: tuple[float, ...]) -> tuple[float, ...
     g = scenario.geometry()
     if not g.pose_is_feasible(*pose, bearing_gap_mm=model_params(scenario).bearing_gap_mm):
         raise ExportError(f"--pose {shown}: the shank would cut the hole wall (scenario "
-                          f"{scenario.source_name}: radial clearance "
-                          f"{g.radial_clearance_mm:.6g} mm, max tilt {g.max_tilt_deg:.6g} deg)")
+                          f"{scenario.source_name}: {g.limits_text})")
     return pose
 
 

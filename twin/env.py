@@ -242,6 +242,19 @@ class BoltPostureEnv(gym.Env[np.ndarray, Any]):
             self.context.max_move_mm, (float(move[0]), float(move[1])))
         return np.array(planned)
 
+    def _not_initialised(self, err: Exception, pose: BoltPose) -> ScenarioError:
+        """The error for a plant that does not initialise at ``pose``: in the controller's
+        file's name where the controller FMU failed, else in the scenario's."""
+        at = ", ".join(f"{name} {value:.4g}" for name, value in zip(pose._fields, pose,
+                                                                     strict=True))
+        failed = {getattr(err, "component", None), getattr(err, "fmu", None)}
+        where = (f"{self.controller}: the controller does not initialise in "
+                 f"{self.scenario.source_name}"
+                 if self.controller is not None and "controller" in failed else
+                 f"{self.scenario.source_name}: the plant does not initialise")
+        detail = " ".join(str(err).split())  # an FMU's message may span lines
+        return ScenarioError(f"{where} at the initial pose ({at}): {detail}")
+
     # ----------------------------------------------------------------- gym API
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None
               ) -> tuple[np.ndarray, dict[str, Any]]:
@@ -259,25 +272,14 @@ class BoltPostureEnv(gym.Env[np.ndarray, Any]):
         if "pose" in options:
             pose = BoltPose(*map(float, options["pose"]))
             if not self.geometry.pose_is_feasible(*pose, bearing_gap_mm=BEARING_GAP_MM):
-                g = self.geometry
                 raise ValueError(f"options['pose'] = {tuple(pose)}: the shank would cut the "
-                                 f"hole wall (radial clearance {g.radial_clearance_mm:.6g} mm, "
-                                 f"max tilt {g.max_tilt_deg:.6g} deg)")
+                                 f"hole wall ({self.geometry.limits_text})")
         else:
             pose = BoltPose(*self.scenario.sample_initial_pose(self.np_random))
         try:
             self._last = self.plant.reset(pose)
         except (BoltModelError, FMUError) as err:  # e.g. a mapping's parameter the FMU refuses
-            at = ", ".join(f"{name} {value:.4g}" for name, value in zip(pose._fields, pose,
-                                                                         strict=True))
-            # a controller FMU's own failure is its file's (or mapping's), not the scenario's
-            where = (f"{self.controller}: the controller does not initialise in "
-                     f"{self.scenario.source_name}" if self.controller is not None and
-                     "controller" in (getattr(err, "component", None), getattr(err, "fmu", None))
-                     else
-                     f"{self.scenario.source_name}: the plant does not initialise")
-            detail = " ".join(str(err).split())  # an FMU's message may span lines
-            raise ScenarioError(f"{where} at the initial pose ({at}): {detail}") from None
+            raise self._not_initialised(err, pose) from None
         self._head0 = np.array(pose[2:])
         self._setpoint = np.zeros(2)
         self._travel_limited = False

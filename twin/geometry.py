@@ -157,6 +157,12 @@ class JointGeometry:
         return 0.5 * (self.hole_diameter_mm - self.bolt_diameter_mm)
 
     @property
+    def limits_text(self) -> str:
+        """The clearance's limits for a message about a pose they do not allow."""
+        return (f"radial clearance {self.radial_clearance_mm:.6g} mm, max tilt "
+                f"{self.max_tilt_deg:.6g} deg")
+
+    @property
     def head_centre_height_mm(self) -> float:
         """Height of the head centre above the bearing face (half the head height)."""
         return 0.5 * self.head_height_mm

@@ -342,8 +342,7 @@ def load_pose_table(path: Path, geometry: JointGeometry, field: str = "initial_p
         if not geometry.pose_is_feasible(*pose, bearing_gap_mm=PLACED_BEARING_GAP_MM):
             raise ScenarioError(
                 f"{path}: row {i + 1} = {tuple(map(float, pose))}: the shank would cut the "
-                f"hole wall (radial clearance {geometry.radial_clearance_mm:.6g} mm, max tilt "
-                f"{geometry.max_tilt_deg:.6g} deg): a pose the clearance cannot allow")
+                f"hole wall ({geometry.limits_text}): a pose the clearance cannot allow")
     return poses
 
 

@@ -192,14 +192,21 @@ def test_policy_fmu_in_the_loop_plays_the_torch_episodes(shaft_run: Path, policy
     assert (limited > 0) == (travel_mm is not None)
 
 
-def test_evaluate_with_the_policy_fmu_gives_the_torch_results(
-        shaft_run: Path, policy_fmu: Path, tmp_path: Path) -> None:
-    mapping = tmp_path / "controller.yaml"  # a controller swapped in by a mapping file
-    mapping.write_text(
-        f"role: controller\nfmu: {policy_fmu}\n"
+def _controller_mapping(path: Path, fmu: Path, tail: str) -> Path:
+    """A controller mapping of the policy FMU's own names, ``tail`` appended."""
+    path.write_text(
+        f"role: controller\nfmu: {fmu}\n"
         "inputs:\n" + "".join(f"  {n}: {{variable: {n}}}\n" for n in (
             "theta_xz_deg", "theta_yz_deg", "s_x_mm", "s_y_mm"))
         + "outputs:\n  x_set_mm: {variable: x_set_mm}\n  y_set_mm: {variable: y_set_mm}\n"
+        + tail)
+    return path
+
+
+def test_evaluate_with_the_policy_fmu_gives_the_torch_results(
+        shaft_run: Path, policy_fmu: Path, tmp_path: Path) -> None:
+    mapping = _controller_mapping(  # a controller swapped in by a mapping file
+        tmp_path / "controller.yaml", policy_fmu,
         "episode_parameters:\n  sample_period_s: {variable: sample_period_s}\n")
     out = tmp_path / "eval"
     assert cli.main(["evaluate", "--policy", str(shaft_run), str(policy_fmu), str(mapping),
@@ -228,13 +235,8 @@ def test_a_controller_that_refuses_its_parameters_is_blamed_not_the_scenario(
         policy_fmu: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     """A controller mapping whose fixed parameter the FMU refuses when it initialises: the
     error names the mapping file (it named the scenario, which was not at fault)."""
-    mapping = tmp_path / "controller.yaml"
-    mapping.write_text(
-        f"role: controller\nfmu: {policy_fmu}\n"
-        "inputs:\n" + "".join(f"  {n}: {{variable: {n}}}\n" for n in (
-            "theta_xz_deg", "theta_yz_deg", "s_x_mm", "s_y_mm"))
-        + "outputs:\n  x_set_mm: {variable: x_set_mm}\n  y_set_mm: {variable: y_set_mm}\n"
-        "parameters:\n  sample_period_s: -1.0\n")
+    mapping = _controller_mapping(tmp_path / "controller.yaml", policy_fmu,
+                                  "parameters:\n  sample_period_s: -1.0\n")
     err = _error(["evaluate", "--policy", str(mapping), "--scenarios", str(SCENARIO),
                   "--episodes", "1", "--workers", "0", "--out", str(tmp_path / "eval"),
                   "--no-progress"], capsys)
