@@ -23,7 +23,7 @@ import argparse
 import glob
 import math
 import sys
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -85,7 +85,7 @@ def cmd_train(args: argparse.Namespace) -> int:
                        resume=args.resume, progress=not args.no_progress,
                        history=args.history, estimate=False if args.no_estimate else None,
                        acceptance=args.acceptance, ray_address=args.ray,
-                       envs_per_worker=args.envs_per_worker)
+                       envs_per_worker=args.envs_per_worker, log=_log_line(args.no_progress))
     except TrainingInterrupted as stop:
         print(f"\ninterrupted; the checkpoint of the last update is kept in {stop.run_dir}: "
               "rerun with --resume to continue" if stop.resumable else
@@ -94,6 +94,16 @@ def cmd_train(args: argparse.Namespace) -> int:
         return 130
     print("\n".join(summary_lines(result)))
     return 0
+
+
+def _log_line(plain: bool) -> Callable[[str], None]:
+    """Where ``train`` writes its start line and a line per evaluation: stdout (above the
+    progress bar if there is one), flushed, so a batch job's log shows how far it got."""
+    if plain:
+        return lambda line: print(line, flush=True)
+    from tqdm import tqdm
+
+    return lambda line: tqdm.write(line, file=sys.stdout)
 
 
 def expand_scenarios(patterns: Sequence[str]) -> list[Path]:

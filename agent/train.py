@@ -40,7 +40,7 @@ import math
 import os
 import shutil
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -324,8 +324,8 @@ def train(scenario_path: str | os.PathLike[str] | Sequence[str | os.PathLike[str
           prior_sizes: tuple[int, int, int] = PAPER_PRIOR_SIZES,
           stop_after: int | None = None, history: int | None = None,
           estimate: bool | None = None, acceptance: str | None = None,
-          ray_address: str | None = None, envs_per_worker: int | None = None
-          ) -> TrainResult:
+          ray_address: str | None = None, envs_per_worker: int | None = None,
+          log: Callable[[str], None] | None = None) -> TrainResult:
     """Train ``algo_name`` (``agent.mappo.ALGORITHMS``) for ``total_steps`` env steps.
 
     ``scenario_path``: one scenario file or several (each episode draws one of them: one
@@ -348,6 +348,8 @@ def train(scenario_path: str | os.PathLike[str] | Sequence[str | os.PathLike[str
     (its episodes are replayed); only an episode that kills its worker on every replay
     cuts the episodes of all envs of that worker, and from there the run depends on the
     grouping.
+    ``log`` gets one line when the loop starts (a fresh run, or the step a resume continues
+    from) and one per evaluation (a record of the run in a terminal or a batch job's log).
     """
     algo = get_algorithm(algo_name)
     algo = dataclasses.replace(algo, **{k: v for k, v in (("history", history),
@@ -415,7 +417,7 @@ def train(scenario_path: str | os.PathLike[str] | Sequence[str | os.PathLike[str
         envs = ReplayRecorder(_worker_envs(factories, ray_address, envs_per_worker))
         _start_rollouts(run, ppo, envs, data)
         run.open_writer(ppo.global_step if data is not None else None)
-        _loop(run, ppo, envs, eval_env, stop_after, progress)
+        _loop(run, ppo, envs, eval_env, stop_after, progress, log)
         run.save_model(ppo)
         fresh_dir = False  # done: the folder is the run's
     except KeyboardInterrupt:  # what the interrupt left: the finally below keeps or removes it
@@ -601,13 +603,17 @@ def _start_rollouts(run: _Run, ppo: PPO, envs: ReplayRecorder,
 
 
 def _loop(run: _Run, ppo: PPO, envs: ReplayRecorder, eval_env: gym.Env[Any, Any] | None,
-          stop_after: int | None, progress: bool) -> None:
+          stop_after: int | None, progress: bool, log: Callable[[str], None] | None) -> None:
     cfg, total = ppo.config, run.settings["total_steps"]
     alpha_start = cfg.prior_alpha
     buffer = ppo.make_buffer()
     episodes = run.settings["eval_episodes"]
     wall0 = time.perf_counter() - run.timing["wall_s"]
     planned = math.ceil(total / cfg.batch_size) * cfg.batch_size  # whole rollouts
+    if log is not None:
+        log(f"{run.algo.name}: resuming {run.run_dir} at step {ppo.global_step} of {planned}"
+            if ppo.global_step else
+            f"{run.algo.name}: training {planned} env steps in {run.run_dir}")
     bar = tqdm(total=planned, initial=ppo.global_step, unit="step", disable=not progress,
                dynamic_ncols=True, desc=run.algo.name)
     if eval_env is not None and ppo.global_step == 0 and not run.evals:
@@ -615,6 +621,7 @@ def _loop(run: _Run, ppo: PPO, envs: ReplayRecorder, eval_env: gym.Env[Any, Any]
         run.timing["eval_s"] += ev["eval/wall_s"]
         run.add_eval(ppo, ev)
         run.log(ev, 0)
+        _log_eval(log, run, 0, planned)
     with bar:
         while ppo.global_step < total and (stop_after is None or ppo.global_step < stop_after):
             row = _iteration(run, ppo, envs, buffer, alpha_start)
@@ -627,6 +634,8 @@ def _loop(run: _Run, ppo: PPO, envs: ReplayRecorder, eval_env: gym.Env[Any, Any]
                 row.update(ev)
                 run.add_eval(ppo, ev)
             run.timing["wall_s"] = time.perf_counter() - wall0
+            if "eval/success_rate" in row:
+                _log_eval(log, run, step, planned)
             row = {"global_step": float(step), "wall_s": run.timing["wall_s"], **row}
             run.metrics.append(row)
             write_metrics_csv(run.run_dir / "metrics.csv", run.metrics)
@@ -652,6 +661,18 @@ def _iteration(run: _Run, ppo: PPO, envs: ReplayRecorder, buffer: Any,
                     "rollout/env_s": env_s, "rollout/agent_s": agent_s,
                     "rollout/agent_share": agent_s / (ppo.last_collect_s + ppo.last_update_s)})
     return metrics
+
+
+def _log_eval(log: Callable[[str], None] | None, run: _Run, step: int, planned: int) -> None:
+    """One line for the newest evaluation: the step, held-out success and moves, the speed
+    so far, and whether it is kept as ``best.pt``."""
+    if log is None:
+        return
+    ev, wall = run.evals[-1], run.timing["wall_s"]
+    speed = f", {step / wall:.0f} env steps/s" if step and wall > 0 else ""
+    best = " (best so far: kept as best.pt)" if is_best(run.evals) else ""
+    log(f"  step {step} of {planned}: held-out success {ev['eval/success_rate']:.0%} in "
+        f"{ev['eval/mean_steps']:.1f} moves{speed}{best}")
 
 
 def _postfix(row: dict[str, float], evals: list[dict[str, float]]) -> dict[str, str]:

@@ -272,11 +272,20 @@ def test_a_plant_that_cannot_start_fails_before_any_worker(
 # --------------------------------------------------------------------------- resume
 def test_resume_gives_the_uninterrupted_result_on_the_tiny_env(
         tiny_run: TrainResult, tmp_path: Path) -> None:
-    run_dir = tmp_path / "run"
-    part = train(SCENARIO, "mappo_paper", TINY_STEPS, run_dir=run_dir, stop_after=320, **TINY_RUN)
+    run_dir, logs = tmp_path / "run", ([], [])  # the lines for a log without a progress bar
+    part = train(SCENARIO, "mappo_paper", TINY_STEPS, run_dir=run_dir, stop_after=320,
+                 log=logs[0].append, **TINY_RUN)
     assert part.global_step == 384 and not part.finished
-    resumed = train(SCENARIO, "mappo_paper", TINY_STEPS, run_dir=run_dir, resume=True, **TINY_RUN)
+    resumed = train(SCENARIO, "mappo_paper", TINY_STEPS, run_dir=run_dir, resume=True,
+                    log=logs[1].append, **TINY_RUN)
     assert resumed.global_step == TINY_STEPS
+    assert logs[0][0] == f"mappo_paper: training 640 env steps in {run_dir}"
+    assert logs[1][0] == f"mappo_paper: resuming {run_dir} at step 384 of 640"
+    for log, steps in zip(logs, ([0, 256], [512, 640]), strict=True):  # one per evaluation
+        assert [int(re.match(r"  step (\d+) of 640: held-out success", line)[1])
+                for line in log[1:]] == steps
+    assert [int(e["global_step"]) for e in resumed.evals] == [0, 256, 512, 640]
+    assert "kept as best.pt" in logs[0][1]  # the first evaluation is the best so far
     _same_parameters(tiny_run.run_dir, run_dir)
     assert _strip(resumed.metrics) == _strip(tiny_run.metrics)
     assert _strip(read_metrics_csv(run_dir / "metrics.csv")) == _strip(tiny_run.metrics)
