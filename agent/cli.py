@@ -245,10 +245,16 @@ def _add_agent_commands(sub: Any) -> None:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """``bolttwin``: the twin's one ``main`` with the full parser."""
-    from twin.cli import main as run
+    """``bolttwin``: the twin's one ``main`` with the full parser. A Ctrl-C while the
+    modules load (a second or two) ends it as one during a command does."""
+    try:
+        from twin.cli import main as run
 
-    return run(argv, build_parser())
+        parser = build_parser()
+    except KeyboardInterrupt:
+        print("\ninterrupted", file=sys.stderr)
+        return 130
+    return run(argv, parser)
 
 
 if __name__ == "__main__":

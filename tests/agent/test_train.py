@@ -537,6 +537,18 @@ def test_cli_ctrl_c_says_whether_there_is_anything_to_resume(
     assert cli.main([*argv, "--resume"]) == 0
 
 
+def test_cli_ctrl_c_while_the_modules_load_is_one_line(
+        monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]) -> None:
+    """The commands import their modules (numpy, Exudyn, pandas) before anything runs; a
+    Ctrl-C there printed a bare traceback."""
+    def interrupt() -> None:
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(cli, "build_parser", interrupt)
+    assert cli.main(["demo"]) == 130
+    assert capsys.readouterr().err == "\ninterrupted\n"
+
+
 def test_sigterm_ends_training_like_ctrl_c(tmp_path: Path) -> None:
     """A scheduler's SIGTERM: the interrupt message and exit 130, the workers closed and no
     FMU extraction folder left behind (SIGTERM used to kill the process where it stood)."""
