@@ -173,3 +173,20 @@ def one_thread() -> Iterator[None]:
     torch.set_num_threads(1)
     yield
     torch.set_num_threads(threads)
+
+
+@pytest.fixture(scope="session")
+def ray_worker_tmp(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """The temp dir of ``local_ray``'s workers (FMU folders they leave can be counted)."""
+    return tmp_path_factory.mktemp("ray-workers")
+
+
+@pytest.fixture(scope="session")
+def local_ray(ray_worker_tmp: Path) -> Iterator[ModuleType]:
+    """One local Ray for the session (its start takes about 10 s here): the modules that use
+    it share one test process (``SHARED_PROCESS``)."""
+    ray = pytest.importorskip("ray", reason="Ray is the optional extra bolttwin[ray]")
+    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False,
+             runtime_env={"env_vars": {"TMPDIR": str(ray_worker_tmp)}})
+    yield ray
+    ray.shutdown()

@@ -379,14 +379,6 @@ def test_builtin_controllers_are_the_scripted_ones(name: str) -> None:
 # --- Ray and the FMU plant ------------------------------------------------------------------
 
 
-@pytest.fixture(scope="module")
-def local_ray():  # type: ignore[no-untyped-def]
-    ray = pytest.importorskip("ray", reason="Ray is the optional extra bolttwin[ray]")
-    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
-    yield ray
-    ray.shutdown()
-
-
 def test_ray_gives_the_process_pool_results(local_ray: object, results: pd.DataFrame,
                                             tmp_path: Path,
                                             capsys: pytest.CaptureFixture[str]) -> None:

@@ -50,21 +50,17 @@ class CrashAt(TinyPostureEnv):
         return np.full(4, self.t, np.float32), 1.0, self.t >= self.horizon, False, {}
 
 
-@pytest.fixture(scope="module")
-def worker_tmp(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    """The Ray workers' temp dir: FMU folders they leave behind can be counted there."""
-    return tmp_path_factory.mktemp("ray-workers")
-
-
 @pytest.fixture(scope="module", autouse=True)
-def local_ray(worker_tmp: Path):  # type: ignore[no-untyped-def]
+def test_envs_by_value(local_ray: Any) -> None:
     # the workers unpickle the test envs by value (tests/ is not on their path)
     ray.cloudpickle.register_pickle_by_value(tiny_env)
     ray.cloudpickle.register_pickle_by_value(__import__(__name__))
-    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False,
-             runtime_env={"env_vars": {"TMPDIR": str(worker_tmp)}})
-    yield ray
-    ray.shutdown()
+
+
+@pytest.fixture
+def worker_tmp(ray_worker_tmp: Path) -> Path:
+    """The Ray workers' temp dir: FMU folders they leave behind can be counted there."""
+    return ray_worker_tmp
 
 
 def _kill(vec: RayVectorEnv, g: int) -> None:
