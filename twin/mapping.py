@@ -26,6 +26,7 @@ field, the value and what was expected.
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass, field
@@ -233,6 +234,21 @@ def open_fmu(binding: Binding) -> CoSimFMU:
                            f"{err.reason}") from None
 
 
+def _fmpy_problems(path: Path) -> list[str]:
+    """``fmpy validate``'s problems with an FMU file, once per process for each version of
+    the file: it parses every variable name (0.3-0.5 s for the bolt FMU here), and every
+    plant an env builds checks its FMUs."""
+    stat = path.stat()
+    return list(_validate_cached(str(path.resolve()), stat.st_mtime_ns, stat.st_size))
+
+
+@functools.lru_cache(maxsize=64)
+def _validate_cached(path: str, mtime_ns: int, size: int) -> tuple[str, ...]:
+    from fmpy.validation import validate_fmu
+
+    return tuple(validate_fmu(path))
+
+
 def check_binding(binding: Binding, fmu: CoSimFMU | None = None,
                   communication_step_s: float | None = None) -> list[str]:
     """Validate a binding against its FMU before any run; returns FMPy's notes.
@@ -240,8 +256,6 @@ def check_binding(binding: Binding, fmu: CoSimFMU | None = None,
     Raises ``MappingError`` (``FMUFileError`` for a binding without a mapping file)
     naming the mapping file and field.
     """
-    from fmpy.validation import validate_fmu
-
     src = binding.source
     if not binding.fmu_path.exists():
         raise MappingError(f"{src}: fmu = {str(binding.fmu_path)!r}: file not found")
@@ -267,7 +281,7 @@ def check_binding(binding: Binding, fmu: CoSimFMU | None = None,
         raise MappingError(f"{src}: communication_step_s = {binding.communication_step_s}: "
                            f"expected the scenario's plant.communication_step_s = "
                            f"{communication_step_s}")
-    problems = validate_fmu(str(binding.fmu_path))
+    problems = _fmpy_problems(binding.fmu_path)
     if problems:
         raise MappingError(f"{src}: fmu {binding.fmu_path.name} fails fmpy validate: "
                            + "; ".join(problems[:5]))

@@ -158,3 +158,36 @@ def test_a_controller_has_no_default_fmu(tmp_path: Path) -> None:
     with pytest.raises(MappingError, match=r"plant\.controller_fmu = 'default': expected a "
                                            r"\.fmu file or a \.yaml mapping file"):
         resolve_binding("controller", "default", tmp_path, tmp_path)
+
+
+def test_fmpy_validate_runs_once_per_version_of_an_fmu_file(
+        tmp_path: Path, fmu_dir: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """Every plant checks its FMUs, and ``fmpy validate`` of the bolt FMU takes 0.3-0.5 s:
+    a process validates a file once, again only when the file changes, and its problems
+    are an error each time."""
+    import os
+    import shutil
+
+    import fmpy.validation
+
+    calls: list[str] = []
+
+    def validate(path: str) -> list[str]:
+        calls.append(path)
+        return ["a problem"] if len(calls) == 3 else []
+
+    monkeypatch.setattr(fmpy.validation, "validate_fmu", validate)
+    fmu = shutil.copy(fmu_dir / "ServoXY.fmu", tmp_path / "ServoXY.fmu")
+    binding = load_mapping(write(tmp_path, GOOD.replace('"{fmu_dir}/ServoXY.fmu"',
+                                                        f'"{fmu}"')))
+    assert binding.fmu_path == Path(fmu)
+    check_binding(binding)
+    check_binding(binding)
+    assert len(calls) == 1
+    os.utime(fmu, ns=(0, os.stat(fmu).st_mtime_ns + 10**9))  # a new version of the file
+    check_binding(binding)
+    assert len(calls) == 2
+    os.utime(fmu, ns=(0, os.stat(fmu).st_mtime_ns + 10**9))
+    with pytest.raises(MappingError, match=r"m\.yaml: fmu ServoXY\.fmu fails fmpy validate: "
+                                           "a problem"):
+        check_binding(binding)
