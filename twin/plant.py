@@ -23,6 +23,7 @@ from typing import Protocol
 from twin.bolt_model import FMU_PHYSICS_PARAMS, BoltModel, BoltModelParams, BoltPose
 from twin.cosim import Connection, CoSimulation
 from twin.fmu import CoSimFMU, FMUError
+from twin.geometry import POSE_FIELDS
 from twin.mapping import (
     EPISODE_POSE_PARAMETERS,
     ROLE_INPUTS,
@@ -268,6 +269,11 @@ def check_plant(scenario: Scenario, source: str = "<scenario>") -> tuple[Binding
     return bindings[0], bindings[1]
 
 
+#: How closely (relative and absolute, deg or mm) the bolt FMU's pose right after its
+#: initialisation must match the pose it was set to (``FmuPlant._check_initial_pose``).
+POSE_ECHO_TOL = 1e-3
+
+
 class FmuPlant:
     """Servo FMU and bolt FMU co-simulated through FMPy (the product path).
 
@@ -341,7 +347,26 @@ class FmuPlant:
         if self.controller is not None:
             params["controller"] = self.controller.fmu_parameters(self._controller_params)
         self.sim.initialize(params)
-        return self._outputs()
+        out = self._outputs()
+        self._check_initial_pose(pose, out.pose)
+        return out
+
+    def _check_initial_pose(self, pose: BoltPose, reported: BoltPose) -> None:
+        """The bolt FMU must report the pose it was just set to (the shipped one does, to
+        the last bits): a mapping whose output variable or scale is wrong (deg read as
+        rad, a velocity for a position) would otherwise pass every check and make every
+        episode's result nonsense. An ``FMUError`` naming the mapping, the output and both
+        values (the env reports it as a plant that does not initialise)."""
+        for name, param, want, got in zip(POSE_FIELDS, EPISODE_POSE_PARAMETERS, pose,
+                                          reported, strict=True):
+            if not math.isclose(got, want, rel_tol=POSE_ECHO_TOL, abs_tol=POSE_ECHO_TOL):
+                m = self.bolt.outputs.get(name)
+                read = ("not mapped" if m is None else
+                        f"variable {m.variable!r} x scale {m.scale:g}")
+                raise FMUError(f"{self.bolt.source}: outputs.{name} ({read}) reads {got:.6g} "
+                               f"right after the bolt was set to {param} = {want:.6g}: "
+                               "expected the pose it was set to (a wrong output variable or "
+                               "scale in the mapping?)")
 
     def step_controlled(self, measured_pose: tuple[float, float, float, float]
                         ) -> PlantOutputs:

@@ -182,6 +182,34 @@ def test_a_bolt_mapping_may_not_contradict_what_the_twin_sets(
     assert message in capsys.readouterr().err
 
 
+@pytest.mark.parametrize(("output", "message"), [
+    # deg read as rad: every tilt 57 times too small, every episode a "success"
+    ("theta_xz_deg: {variable: theta_xz_deg, scale: 0.0174533}",
+     r"outputs\.theta_xz_deg \(variable 'theta_xz_deg' x scale 0\.0174533\) reads "
+     r"[-0-9.e]+ right after the bolt was set to theta_xz0_deg = [-0-9.e]+: expected the "
+     r"pose it was set to"),
+    # a force read as an offset
+    ("s_y_mm: {variable: wall_force_n}", r"outputs\.s_y_mm \(variable 'wall_force_n' x scale "
+     r"1\) reads 0 right after the bolt was set to s_y0_mm = "),
+])
+def test_a_bolt_mapping_that_misreads_the_pose_is_an_error(
+        tmp_path: Path, fmu_dir: Path, capsys: pytest.CaptureFixture[str], output: str,
+        message: str) -> None:
+    """The bolt FMU must report the pose it was just set to: a mapping with a wrong output
+    scale or variable passed every check, and the demo reported a tilted bolt corrected."""
+    mapping = bolt_identity(tmp_path, fmu_dir)
+    name = output.split(":")[0]
+    mapping.write_text(mapping.read_text().replace(f"  {name}: {{variable: {name}}}",
+                                                   f"  {output}"))
+    path = scenario_with(tmp_path, ROOT / "scenarios" / "default.yaml",
+                         **{"bolt_fmu: default": f"bolt_fmu: {mapping}"})
+    assert cli(["check-scenario", str(path)]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith(f"error: {path}: the plant does not initialise at the initial pose")
+    assert re.search(f"{mapping}: {message}", err), err
+    assert "Traceback" not in err and err.count("\n") == 1
+
+
 def test_a_fmu_with_part_of_the_shipped_parameters_is_an_error(
         tmp_path: Path, fmu_dir: Path, capsys: pytest.CaptureFixture[str]) -> None:
     """A ServoXY rebuild that renamed kp_per_s: the twin cannot set it; a mapping that
