@@ -223,6 +223,8 @@ class _Run:
         self.evals: list[dict[str, float]] = []
         self.timing = {"wall_s": 0.0, "env_s": 0.0, "agent_s": 0.0, "eval_s": 0.0}
         self.writer: Any = None
+        #: The outermost folder ``train`` created for the run (run_dir or a parent of it).
+        self.created: Path | None = None
 
     def open_writer(self, purge_step: int | None) -> None:
         if SummaryWriter is None:
@@ -518,6 +520,8 @@ def _prepare_run_dir(run: _Run, resume: bool) -> dict[str, Any] | None:
     if run.checkpoint.exists():
         raise ValueError(f"run dir {str(run.run_dir)!r} already holds checkpoint.pt: pass "
                          "--resume to continue it, or choose another run folder")
+    missing = [p for p in (run.run_dir, *run.run_dir.parents) if not p.exists()]
+    run.created = missing[-1] if missing else None
     try:
         run.run_dir.mkdir(parents=True, exist_ok=True)
     except OSError as exc:  # a parent that is a file, no rights
@@ -530,8 +534,15 @@ def _prepare_run_dir(run: _Run, resume: bool) -> dict[str, Any] | None:
 def _discard_unused_run_dir(run: _Run) -> None:
     """A failed fresh run: remove the folder ``train`` created unless it holds a checkpoint
     (then it can be resumed), so no empty or half-made run folder is left."""
-    if not run.checkpoint.exists():
-        shutil.rmtree(run.run_dir, ignore_errors=True)
+    if run.checkpoint.exists():
+        return
+    shutil.rmtree(run.run_dir, ignore_errors=True)
+    if run.created is not None and run.created != run.run_dir:  # and the parents it made
+        for parent in run.run_dir.parents:
+            with contextlib.suppress(OSError):  # not empty (any more): kept
+                parent.rmdir()
+            if parent == run.created:
+                break
 
 
 def _repair_config(run: _Run, scenario_paths: Sequence[Path], prior: PriorReport | None

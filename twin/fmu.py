@@ -493,10 +493,16 @@ class CoSimFMU:
         kwargs = dict(guid=self.model_description.guid, unzipDirectory=str(self.unzip_dir),
                       modelIdentifier=self.model_identifier, instanceName=self.instance_name)
         v2 = self.fmi_version == "2.0"
+        cwd = os.getcwd()
         try:
             slave = FMU2Slave(**kwargs) if v2 else FMU3Slave(**kwargs)
         except Exception as exc:
             raise FMUFileError(self.path, f"cannot load the binary ({exc})") from None
+        finally:
+            # FMPy changes into the binary's folder to load it and, when the load fails,
+            # stays there (a folder removed with the extraction): every relative path the
+            # command used afterwards (a run folder to clean up, an output) went astray
+            os.chdir(cwd)
         try:
             if v2:
                 self._callbacks = _fmi2_callbacks(self._token)

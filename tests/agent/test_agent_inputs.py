@@ -100,6 +100,30 @@ def test_a_failed_train_leaves_no_run_folder(tmp_path: Path, fmu_dir: Path,
     assert run_dir.is_dir() and list(run_dir.iterdir()) == []
 
 
+def test_a_train_whose_fmu_binary_does_not_load_leaves_no_folder(
+        tmp_path: Path, fmu_dir: Path, monkeypatch: pytest.MonkeyPatch,
+        capsys: pytest.CaptureFixture[str]) -> None:
+    """A servo FMU whose binary is cut short: FMPy changes into the binary's folder to load
+    it and stays there when the load fails, so a relative run folder (and the parents
+    train made for it) used to be left behind."""
+    import os
+    import zipfile
+
+    broken = tmp_path / "Broken.fmu"
+    with zipfile.ZipFile(fmu_dir / "ServoXY.fmu") as src, zipfile.ZipFile(broken, "w") as dst:
+        for item in src.infolist():
+            dst.writestr(item, b"" if item.filename.endswith(".so") else src.read(item))
+    scenario = tmp_path / "s.yaml"
+    scenario.write_text(f"name: t\nplant:\n  servo_fmu: {broken}\n")
+    (tmp_path / "runs").mkdir()  # the user's: kept
+    monkeypatch.chdir(tmp_path)
+    err = _error(["train", "--scenario", str(scenario), "--algo", "ppo", "--steps", "64",
+                  "--envs", "1", "--run-dir", "runs/a/b/run", "--no-progress"], capsys)
+    assert "Broken.fmu: cannot load the binary" in err
+    assert os.getcwd() == str(tmp_path)
+    assert list((tmp_path / "runs").iterdir()) == []
+
+
 def _boom(*args: Any, **kwargs: Any) -> Any:
     raise RuntimeError("the plant broke")
 
