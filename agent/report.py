@@ -203,10 +203,13 @@ def load_report_data(dirs: Sequence[Path]) -> ReportData:
                                  else "has no episodes")
                               + "; expected the results of bolttwin evaluate")
     labels = _labels(results, [Path(d) for d in dirs])
+    manifests = [_manifest(Path(d)) for d in dirs]
+    scenario_names = _scenario_names(results, manifests, [Path(d) for d in dirs])
     modes = {m for f in results for m in (f["acceptance"].unique() if "acceptance" in f
                                            else ["true_state"])}
     trajectories = []
     for i, (d, frame, names) in enumerate(zip(dirs, results, labels, strict=True)):
+        frame["scenario"] = frame["scenario"].map(scenario_names[i])
         frame["label"], frame["source"] = frame["policy"].map(names), i
         frame["policy_label"] = frame["label"]
         if len(modes) > 1:  # both acceptance rules: a label per policy and rule
@@ -217,12 +220,35 @@ def load_report_data(dirs: Sequence[Path]) -> ReportData:
             traj = _read(path, "trajectories")
             policy = frame.set_index("episode_id")["label"]
             traj["label"], traj["source"] = traj["episode_id"].map(policy), i
+            traj["scenario"] = traj["scenario"].map(scenario_names[i]).fillna(traj["scenario"])
             trajectories.append(traj)
     merged = pd.concat(results, ignore_index=True)
     merged["outcome"] = outcome(merged)
     traj_all = pd.concat(trajectories, ignore_index=True) if trajectories else pd.DataFrame()
-    return ReportData(merged, traj_all, [Path(d) for d in dirs],
-                      [_manifest(Path(d)) for d in dirs])
+    return ReportData(merged, traj_all, [Path(d) for d in dirs], manifests)
+
+
+def _scenario_names(frames: Sequence[pd.DataFrame], manifests: Sequence[dict[str, Any]],
+                    dirs: Sequence[Path]) -> list[dict[str, str]]:
+    """Per folder: scenario name -> the report's name for it. Two folders whose scenarios
+    share a ``name`` but not their file's contents (the manifest's sha256; the file's path
+    where a folder has no manifest) are two scenarios: each gets its folder's tag, so their
+    episodes, tolerances and rates stay apart (they used to merge into one scenario drawn
+    with the first one's tolerance)."""
+    versions: list[dict[str, str]] = []
+    for frame, manifest in zip(frames, manifests, strict=True):
+        entries = (manifest.get("scenarios") or {}).values()
+        digest = {e.get("file"): e.get("sha256") for e in entries if isinstance(e, dict)}
+        pairs = frame[["scenario", "scenario_file"]].drop_duplicates() \
+            if "scenario_file" in frame else frame[["scenario"]].assign(scenario_file="")
+        versions.append({name: str(digest.get(file) or f"file:{file}")
+                         for name, file in pairs.itertuples(index=False)})
+    kinds: dict[str, set[str]] = {}
+    for version in versions:
+        for name, v in version.items():
+            kinds.setdefault(name, set()).add(v)
+    return [{name: name if len(kinds[name]) == 1 else f"{name} [{tag}]" for name in version}
+            for version, tag in zip(versions, _folder_tags(dirs), strict=True)]
 
 
 def _manifest(folder: Path) -> dict[str, Any]:

@@ -179,6 +179,30 @@ def test_folders_of_the_same_name_stay_apart(folders: tuple[Path, Path], tmp_pat
         capsys.readouterr().err
 
 
+def test_scenarios_of_one_name_but_other_contents_stay_apart(folders: tuple[Path, Path],
+                                                             tmp_path: Path) -> None:
+    """Two folders' ``default`` scenarios: the same file merges; a file of that name with
+    other contents (another tolerance, say) is another scenario, with its own rows (they
+    merged into one, drawn with the first one's tolerance)."""
+    import json
+
+    assert load_report_data(list(folders)).scenarios == ["default", "m12-measured-poses"]
+    edited = tmp_path / "edited"
+    shutil.copytree(folders[1], edited)
+    manifest = json.loads((edited / "evaluation.json").read_text())
+    for entry in manifest["scenarios"].values():
+        entry["sha256"] = "0" * 64  # the file changed between the two evaluations
+    (edited / "evaluation.json").write_text(json.dumps(manifest))
+    data = load_report_data([folders[0], edited])
+    assert data.scenarios == ["default [both]", "m12-measured-poses", "default [edited]"]
+    counts = compare(data.results, ["scenario", "label"]).set_index(["scenario", "label"])
+    assert counts["episodes"].to_dict() == {
+        ("default [both]", "rule [both]"): 2, ("default [both]", "random"): 2,
+        ("m12-measured-poses", "rule [both]"): 2, ("m12-measured-poses", "random"): 2,
+        ("default [edited]", "rule [edited]"): 2}
+    assert set(data.trajectories["scenario"]) == set(data.scenarios)
+
+
 def test_a_report_out_that_is_a_folder_is_one_error(folders: tuple[Path, Path], tmp_path: Path,
                                                     capsys: pytest.CaptureFixture[str]) -> None:
     assert main([str(folders[0]), "--out", str(tmp_path)]) == 2
