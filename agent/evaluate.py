@@ -750,7 +750,36 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
     print(f"played {run.episodes_played} episodes in {len(run.played)} tasks "
           f"({backend.name}); reused {len(run.reused)} finished tasks; wrote "
           f"{cfg.out / 'results.parquet'}, results.csv, trajectories.parquet")
+    note = _others_note(cfg.out, [*run.played, *run.reused])
+    if note:
+        print(note)
     return 0
+
+
+def _others_note(out: Path, tasks: Sequence[EvalTask]) -> str:
+    """A note when ``out`` also keeps the parts of policies or scenarios an earlier
+    evaluate into it played and this one did not ask for: the result files hold this
+    command's only (a user who added a policy to the folder lost the others from the
+    tables without a word)."""
+    manifest = _read_manifest(out)
+    asked = {"policies": {t.policy_key for t in tasks},
+             "scenarios": {t.scenario_key for t in tasks}}
+    others = {section: [key for key in (manifest.get(section) or {}) if key not in keys]
+              for section, keys in asked.items()}
+    if not any(others.values()):
+        return ""
+    kept = "; ".join(f"{section} {', '.join(keys)}" for section, keys in others.items() if keys)
+    return (f"note: {out} also keeps finished episodes of an earlier evaluate ({kept}); "
+            "the table above and the result files hold this command's only: give them "
+            "again in --policy / --scenarios to tabulate them together")
+
+
+def _read_manifest(out: Path) -> dict[str, Any]:
+    try:
+        data = json.loads((out / MANIFEST).read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        return {}
+    return data if isinstance(data, dict) else {}
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -438,3 +438,24 @@ def test_a_stop_sent_to_the_process_group_leaves_no_fmu_folders(tmp_path: Path) 
     while list(temp.glob("bolttwin-fmu-*")) and time.monotonic() < deadline:
         time.sleep(0.1)  # a worker may still be finishing its exit handlers
     assert list(temp.glob("bolttwin-fmu-*")) == []
+
+
+def test_an_out_folder_with_other_policies_says_the_tables_hold_this_commands_only(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """Another policy evaluated into a folder: the result files hold this command's
+    episodes, and a note names what else the folder keeps (the rows used to go without a
+    word)."""
+    out = tmp_path / "out"
+    base = ["--scenarios", str(DEFAULT), "--episodes", "1", "--plant", "inprocess",
+            "--workers", "0", "--no-progress", "--out", str(out)]
+    assert main(["--policy", "rule", "geometric", *base]) == 0
+    assert "note:" not in capsys.readouterr().out
+    assert main(["--policy", "rule", *base]) == 0
+    printed = capsys.readouterr().out
+    assert f"note: {out} also keeps finished episodes of an earlier evaluate (policies " \
+           "geometric); the table above and the result files hold this command's only" \
+        in printed
+    assert set(pd.read_parquet(out / "results.parquet")["policy"]) == {"rule"}
+    assert main(["--policy", "rule", "geometric", *base]) == 0  # all of it again: no note
+    assert "note:" not in capsys.readouterr().out
+    assert set(pd.read_parquet(out / "results.parquet")["policy"]) == {"rule", "geometric"}
