@@ -36,6 +36,7 @@ What a rotation or translation means is the scenario's ``episode.rotation_model`
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
 from typing import Any, Literal
 
 import numpy as np
@@ -81,9 +82,15 @@ def action_space(action_type: str) -> spaces.Space[Any]:
 
 
 def _vector(action: Any, size: int, what: str) -> np.ndarray:
-    a = np.asarray(action, dtype=float).reshape(-1)
+    try:
+        a = np.asarray(action, dtype=float).reshape(-1)
+    except (TypeError, ValueError):
+        a = np.empty(0)
     if a.size != size:
         raise ValueError(f"{what} action {action!r}: expected {size} numbers")
+    if not np.isfinite(a).all():  # NaN would reach the servo as a setpoint, a "plant error"
+        raise ValueError(f"{what} action {action!r}: not finite; expected {size} numbers "
+                         "(a policy that diverged?)")
     return np.clip(a, -1.0, 1.0)
 
 
@@ -100,6 +107,9 @@ def shaft_move(action: Any, action_type: str, estimate: Pose, context: JointCont
         a_x, a_y, m_x, m_y, t_x, t_y = _vector(action, 6, "flat")
         move = _flat_move(a_x, a_y, m_x, m_y, t_x, t_y, estimate, context, rotation_model)
     elif action_type == "tree":
+        if not isinstance(action, Mapping) or not {"path", "magnitude"} <= set(action):
+            raise ValueError(f"tree action {action!r}: expected a dict with 'path' (0.."
+                             f"{len(TREE_ACTIONS) - 1}) and 'magnitude' (2 numbers)")
         path = int(action["path"])
         if not 0 <= path < len(TREE_ACTIONS):
             raise ValueError(f"tree action path = {path}: expected 0..{len(TREE_ACTIONS) - 1}")

@@ -152,6 +152,22 @@ class _Joint:
     plant: Plant | None = None
 
 
+#: The keys ``BoltPostureEnv.reset`` reads from ``options``.
+RESET_OPTIONS = frozenset({"scenario", "pose"})
+
+
+def _pose_option(value: Any) -> BoltPose:
+    """``options["pose"]`` as a pose: four finite numbers (deg, deg, mm, mm)."""
+    try:
+        numbers = [float(v) for v in value]
+    except (TypeError, ValueError):
+        numbers = []
+    if len(numbers) != len(BoltPose._fields) or not all(map(math.isfinite, numbers)):
+        raise ValueError(f"options['pose'] = {value!r}: expected four finite numbers "
+                         f"({', '.join(BoltPose._fields)}; deg, deg, mm, mm)")
+    return BoltPose(*numbers)
+
+
 class BoltPostureEnv(gym.Env[np.ndarray, Any]):
     """See the module docstring for the full specification."""
 
@@ -260,6 +276,10 @@ class BoltPostureEnv(gym.Env[np.ndarray, Any]):
               ) -> tuple[np.ndarray, dict[str, Any]]:
         super().reset(seed=seed)
         options = options or {}
+        unknown = sorted(set(options) - RESET_OPTIONS, key=str)
+        if unknown:  # a typo would silently draw a random pose instead
+            raise ValueError(f"options {unknown}: not a reset option; expected "
+                             f"{', '.join(sorted(RESET_OPTIONS))}")
         if "scenario" in options:
             index = int(options["scenario"])
             if not 0 <= index < len(self._joints):
@@ -270,7 +290,7 @@ class BoltPostureEnv(gym.Env[np.ndarray, Any]):
                 else 0
         self._select(index)
         if "pose" in options:
-            pose = BoltPose(*map(float, options["pose"]))
+            pose = _pose_option(options["pose"])
             if not self.geometry.pose_is_feasible(*pose, bearing_gap_mm=BEARING_GAP_MM):
                 raise ValueError(f"options['pose'] = {tuple(pose)}: the shank would cut the "
                                  f"hole wall ({self.geometry.limits_text})")

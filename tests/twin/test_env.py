@@ -393,3 +393,38 @@ def test_the_observation_encodes_like_numpy_element_wise() -> None:
         want = np.clip(want, -OBS_BOUND, OBS_BOUND).astype(np.float32)
         got = layout.encode(ctx, frames, moves, est, sd)
         assert got.dtype == np.float32 and np.array_equal(got, want)
+
+
+def test_bad_reset_options_and_actions_are_errors_that_say_what_was_expected() -> None:
+    """A typo'd option drew a random pose without a word; a NaN pose was called a wall cut;
+    a pose of two numbers and a list given to a tree env were raw TypeErrors; a NaN action
+    reached the servo and ended the episode as a plant error."""
+    env = BoltPostureEnv(SCENARIO, action_type="tree", plant="inprocess")
+    try:
+        with pytest.raises(ValueError, match=r"options \['posee'\]: not a reset option; "
+                                             r"expected pose, scenario"):
+            env.reset(seed=0, options={"posee": (0.5, 0.0, 0.1, 0.0)})
+        for pose in ((math.nan, 0.0, 0.0, 0.0), (1.0, 2.0), "pose", None):
+            with pytest.raises(ValueError, match=r"options\['pose'\] = .*: expected four "
+                                                 r"finite numbers \(theta_xz_deg, "):
+                env.reset(seed=0, options={"pose": pose})
+        env.reset(seed=0, options={"pose": (0.5, 0.0, 0.1, 0.0)})
+        for action, message in (
+                ({"path": 0, "magnitude": np.array([0.5, math.nan], np.float32)},
+                 r"tree magnitude action .*: not finite; expected 2 numbers"),
+                ([0.1, 0.2], r"tree action \[0\.1, 0\.2\]: expected a dict with 'path' "),
+                ({"path": 0, "magnitude": "big"}, r"tree magnitude action 'big': expected 2 "
+                                                  r"numbers")):
+            with pytest.raises(ValueError, match=message):
+                env.step(action)
+        *_, info = env.step({"path": 0, "magnitude": [0.1, 0.1]})
+        assert info["failure"] is None  # the episode went on after the refused actions
+    finally:
+        env.close()
+    shaft = BoltPostureEnv(SCENARIO, action_type="shaft", plant="inprocess")
+    try:
+        shaft.reset(seed=0)
+        with pytest.raises(ValueError, match=r"shaft action .*: not finite"):
+            shaft.step(np.array([math.inf, 0.0], np.float32))
+    finally:
+        shaft.close()
