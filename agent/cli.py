@@ -185,7 +185,8 @@ def add_export_parser(subparsers: Any) -> argparse.ArgumentParser:
                       help="the closed loop policy -> servo -> bolt as SSP 1.0")
     p.add_argument("--scenario", default=None,
                    help="--fmu, --ssp: scenario whose joint and station parameters the FMU's "
-                        "start values (and the loop) get (default: the default scenario)")
+                        "start values (and the loop) get (default: the run's training "
+                        "scenario if it trained on one, else the default scenario)")
     p.add_argument("--pose", type=float, nargs=4, default=None,
                    metavar=("THETA_XZ", "THETA_YZ", "S_X", "S_Y"),
                    help="--ssp: initial bolt pose (deg, deg, mm, mm; default: the "
@@ -209,19 +210,22 @@ def cmd_export(args: argparse.Namespace) -> int:
     if args.pose is not None and args.seed is not None:
         raise export.ExportError("--pose and --seed: give one (--seed picks the scenario's "
                                  "episode whose initial pose the loop starts from)")
+    note, scenario_file = "", args.scenario
+    if args.onnx is None and scenario_file is None:  # start values: whose joint, said
+        scenario_file, note = export.training_scenario(args.run_dir)
     if args.onnx is not None:
         out = export.export_onnx(args.run_dir, args.onnx)
     elif args.fmu is not None:
         from agent.ssp import load_export_scenario
 
-        scenario = None if args.scenario is None else load_export_scenario(args.scenario)
+        scenario = None if scenario_file is None else load_export_scenario(scenario_file)
         out = export.export_fmu(args.run_dir, args.fmu, scenario)
     else:
         from agent.ssp import export_ssp
 
-        out = export_ssp(args.run_dir, args.ssp, args.scenario, args.pose,
+        out = export_ssp(args.run_dir, args.ssp, scenario_file, args.pose,
                          0 if args.seed is None else args.seed)
-    print(f"wrote {out}")
+    print(f"wrote {out}" + (f"\n{note}" if note else ""))
     return 0
 
 

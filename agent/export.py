@@ -26,6 +26,7 @@ import contextlib
 import hashlib
 import importlib.util
 import io
+import json
 import shutil
 import tempfile
 import uuid
@@ -71,6 +72,26 @@ class ExportError(ValueError):
 
 
 # --------------------------------------------------------------------------- the run
+def training_scenario(spec: Path) -> tuple[str | None, str]:
+    """The scenario file a run trained on, for an export's start values when no
+    ``--scenario`` is given, and a note saying whose they are: the run's own file when it
+    trained on one that is still there, else None (the default scenario) with the reason."""
+    try:
+        run_dir, _ = run_spec(str(spec))
+        paths = json.loads((run_dir / "config.json").read_text(encoding="utf-8"))[
+            "scenario_paths"]
+    except (PolicyError, OSError, ValueError, KeyError, TypeError):
+        paths = None
+    if isinstance(paths, list) and len(paths) == 1 and Path(str(paths[0])).is_file():
+        return str(paths[0]), (f"note: start values from the run's training scenario "
+                               f"{paths[0]} (--scenario FILE for another joint)")
+    why = (f"the run trained on {len(paths)} scenarios" if isinstance(paths, list)
+           and len(paths) > 1 else f"the run's training scenario {paths[0]} is gone"
+           if isinstance(paths, list) and paths else "the run names no training scenario")
+    return None, (f"note: start values from the default scenario ({why}); give --scenario "
+                  "FILE for the joint it will run")
+
+
 def load_run(spec: Path) -> tuple[PPO, AlgoConfig]:
     """The trained agent of a run folder (its ``model.pt``) or of ``RUN_DIR/best.pt``;
     ``ExportError`` naming the folder or file."""

@@ -322,9 +322,10 @@ def test_export_flags_that_do_nothing_and_impossible_poses_are_errors(
 
 
 def test_the_policy_fmu_starts_with_the_scenarios_parameters(
-        shaft_run: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+        shaft_run: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
+        capsys: pytest.CaptureFixture[str]) -> None:
     """``--fmu --scenario FILE``: the joint's parameters' start values are that scenario's
-    (the default scenario's without it)."""
+    (without it: the run's training scenario, or the default scenario's)."""
     import xml.etree.ElementTree as ET
 
     from agent import export
@@ -338,7 +339,26 @@ def test_the_policy_fmu_starts_with_the_scenarios_parameters(
     assert cli.main(["export", str(shaft_run), "--fmu", str(tmp_path / "p.fmu"),
                      "--scenario", str(m8)]) == 0
     assert cli.main(["export", str(shaft_run), "--fmu", str(tmp_path / "q.fmu")]) == 0
-    for files, scenario in zip(built, (load_scenario(m8), load_default_scenario()),
+    # without --scenario: the run's own training scenario (it took the default's, an M12's,
+    # for a run trained on another joint), said in a note; a library run: the default's
+    import json
+    import shutil
+
+    notes = []
+    for trained in ([str(m8)], [str(m8), str(default_scenario_path())]):
+        run = tmp_path / f"run{len(trained)}"
+        shutil.copytree(shaft_run, run)
+        config = json.loads((run / "config.json").read_text())
+        (run / "config.json").write_text(json.dumps({**config, "scenario_paths": trained}))
+        capsys.readouterr()
+        assert cli.main(["export", str(run), "--fmu", str(tmp_path / "r.fmu")]) == 0
+        notes.append(capsys.readouterr().out.splitlines()[-1])
+    assert notes == [f"note: start values from the run's training scenario {m8} (--scenario "
+                     "FILE for another joint)",
+                     "note: start values from the default scenario (the run trained on 2 "
+                     "scenarios); give --scenario FILE for the joint it will run"]
+    for files, scenario in zip(built, [load_scenario(m8), load_default_scenario(),
+                                       load_scenario(m8), load_default_scenario()],
                                strict=True):
         root = ET.fromstring(files["modelDescription.xml"])
         start = {v.get("name"): float(v.find("Real").get("start"))  # type: ignore[union-attr]
