@@ -471,6 +471,14 @@ class PlantConfig(_Section):
     """Bolt/joint FMU: "default" (the shipped BoltExudyn), a ``.fmu`` or a mapping file."""
 
 
+def _default_note(section: BaseModel, field: str) -> str:
+    """For a value the file did not write: it is the default, sized for the default M12
+    joint (a file for another joint that leaves it out fails on a number it never wrote)."""
+    return ("" if field in section.model_fields_set else
+            f" (the file does not set {field}: this is its default, for the default joint; "
+            "set it for this joint)")
+
+
 class Scenario(_Section):
     """A complete scenario; every section defaults to the default scenario's values."""
 
@@ -516,8 +524,10 @@ class Scenario(_Section):
             raise ScenarioError.for_field(
                 ("initial_pose", "tilt_max_deg"), self.initial_pose.tilt_max_deg,
                 f"tilt the clearance cannot allow; expected at most {geo.max_tilt_deg:.3f} deg, "
-                f"the max tilt of a {geo.bolt_diameter_mm:g} mm shank in a "
-                f"{geo.hole_diameter_mm:g} mm hole through a {geo.plate_thickness_mm:g} mm plate")
+                f"the max tilt of the {geo.bolt_diameter_mm:g} mm shank in the "
+                f"{geo.hole_diameter_mm:g} mm hole through the {geo.plate_thickness_mm:g} mm "
+                "plate"
+                + _default_note(self.initial_pose, "tilt_max_deg"))
         self._possible_offsets(geo)
         # A tolerance the hole cannot tell apart from "anywhere" is a slip of unit or field
         # (150 meant as um): every pose would pass it.
@@ -528,7 +538,8 @@ class Scenario(_Section):
                  f"the max tilt the clearance allows ({geo.max_tilt_deg:.6g} deg)")):
             if not tol < limit:
                 raise ScenarioError.for_field(("episode", field), tol,
-                                              f"expected less than {what}")
+                                              f"expected less than {what}"
+                                              + _default_note(self.episode, field))
         if self.episode.plan_within_travel and self.episode.rotation_model != "contact":
             raise ScenarioError.for_field(
                 ("episode", "plan_within_travel"), True,
@@ -556,8 +567,9 @@ class Scenario(_Section):
             raise ScenarioError.for_field(
                 ("initial_pose", "offset_max_mm"), p.offset_max_mm,
                 f"offset the clearance cannot allow; expected at most "
-                f"{geo.radial_clearance_mm:.4g} mm, the radial clearance of a "
-                f"{geo.bolt_diameter_mm:g} mm shank in a {geo.hole_diameter_mm:g} mm hole")
+                f"{geo.radial_clearance_mm:.4g} mm, the radial clearance of the "
+                f"{geo.bolt_diameter_mm:g} mm shank in the {geo.hole_diameter_mm:g} mm hole"
+                + _default_note(p, "offset_max_mm"))
         if p.distribution == "table":
             return
         biases = {"bias_s_x_mm": p.bias_s_x_mm, "bias_s_y_mm": p.bias_s_y_mm,

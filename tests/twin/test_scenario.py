@@ -444,3 +444,25 @@ def test_summary_warns_when_an_initial_offset_is_beyond_the_travel() -> None:
 def with_travel(scn: Scenario, mm: float) -> Scenario:
     return scn.model_copy(update={"episode": scn.episode.model_copy(
         update={"shaft_travel_max_mm": mm})})
+
+
+def test_a_default_the_joint_cannot_take_is_called_a_default(tmp_path: Path) -> None:
+    """A minimal file for an M10 joint failed on the default tilt range (sized for the
+    M12), a number the file never wrote, as if the user had: the message now says so; a
+    value the file writes is blamed as before."""
+    minimal = _write(tmp_path, {"name": "m10", "joint": {"bolt_size": "M10"}})
+    with pytest.raises(ScenarioError, match=r"initial_pose\.tilt_max_deg = 3\.0: tilt the "
+                       r"clearance cannot allow; expected at most 2\.862 deg, the max tilt "
+                       r"of the 10 mm shank in the 11 mm hole through the 20 mm plate \(the "
+                       r"file does not set tilt_max_deg: this is its default, for the default "
+                       r"joint; set it for this joint\)$"):
+        load_scenario(minimal)
+    tilt = _write(tmp_path, {"name": "m10", "joint": {"bolt_size": "M10"},
+                             "initial_pose": {"tilt_max_deg": 2.5}})
+    with pytest.raises(ScenarioError, match=r"offset_max_mm = 0\.6: .* hole \(the file does "
+                                            r"not set offset_max_mm: this is its default"):
+        load_scenario(tilt)
+    written = _write(tmp_path, {"name": "m10", "joint": {"bolt_size": "M10"},
+                                "initial_pose": {"tilt_max_deg": 2.9}})
+    with pytest.raises(ScenarioError, match=r"tilt_max_deg = 2\.9: .* 20 mm plate$"):
+        load_scenario(written)
