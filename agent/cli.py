@@ -78,6 +78,13 @@ def cmd_train(args: argparse.Namespace) -> int:
     """Run ``train`` and print the learning-curve summary."""
     from agent.train import TrainingInterrupted, train
 
+    for flag, value, low in (("--steps", args.steps, 1), ("--seed", args.seed, 0),
+                             ("--envs", args.envs, 1), ("--eval-every", args.eval_every, 1),
+                             ("--eval-episodes", args.eval_episodes, 0),
+                             ("--envs-per-worker", args.envs_per_worker, 1),
+                             ("--history", args.history, 1)):
+        if value is not None and value < low:  # the flag's name, not train()'s argument's
+            raise ValueError(f"{flag} = {value}: expected an integer >= {low}")
     try:
         result = train(expand_scenarios(args.scenario), args.algo, args.steps, seed=args.seed,
                        run_dir=args.run_dir, num_envs=args.envs, plant=args.plant,

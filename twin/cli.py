@@ -90,8 +90,9 @@ def cmd_demo(args: argparse.Namespace) -> int:
         outcome = "success" if info["success"] else (info["failure"] or "time limit")
         successes += bool(info["success"])
         print(f"  final    {_fmt_pose(info['pose'])}")
-        print(f"  {outcome} after {steps} moves, {info['time_s']:.2f} s simulated, "
-              f"wall force {info['wall_force_n']:.1f} N at the end")
+        print(f"  {outcome} after {steps} move{'' if steps == 1 else 's'}, "
+              f"{info['time_s']:.2f} s simulated, wall force {info['wall_force_n']:.1f} N at "
+              "the end")
     env.close()
     print(f"\n{successes}/{args.episodes} episodes corrected within tolerance "
           f"(tilt <= {scenario.episode.tilt_tol_deg} deg, "

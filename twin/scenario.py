@@ -667,7 +667,8 @@ class Scenario(_Section):
             + (f" per frame, {sn.frames_averaged} frames averaged per measurement "
                f"({sn.frame_noise_mm:.3g} mm, {sn.frame_noise_deg:.3g} deg)"
                if sn.frames_averaged > 1 else "")
-            + (f", {sn.dropout_probability:g} frames lost" if sn.dropout_probability else ""),
+            + (f", {sn.dropout_probability * 100:g} % of frames lost" if sn.dropout_probability
+               else ""),
             f"  stage: moves up to {e.max_shaft_move_mm:g} mm per step and axis, travel "
             f"{e.shaft_travel_max_mm:g} mm round the engagement position"
             + ("; tree rotations planned within the travel" if e.plan_within_travel else "")

@@ -212,9 +212,13 @@ def test_trajectory_steps_do_not_wrap_past_32767() -> None:
 
 @pytest.mark.parametrize(("argv", "message"), [
     (["train", "--scenario", str(SCENARIO), "--algo", "ppo", "--envs", "0"],
-     "num_envs = 0: expected an integer >= 1"),
+     "error: --envs = 0: expected an integer >= 1"),
     (["train", "--scenario", str(SCENARIO), "--algo", "ppo", "--envs-per-worker", "0"],
-     "envs_per_worker = 0: expected an integer >= 1"),
+     "error: --envs-per-worker = 0: expected an integer >= 1"),
+    (["train", "--scenario", str(SCENARIO), "--algo", "ppo", "--eval-every", "0"],
+     "error: --eval-every = 0: expected an integer >= 1"),
+    (["train", "--scenario", str(SCENARIO), "--algo", "ppo", "--history", "0"],
+     "error: --history = 0: expected an integer >= 1"),
     (["demo", "--seed", "-1"], "--seed = -1: expected an integer >= 0"),
     (["demo", "--episodes", "-2"], "--episodes = -2: expected an integer >= 1"),
 ])

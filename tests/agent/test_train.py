@@ -498,8 +498,7 @@ def test_cli_parses_train_and_reports_errors_in_one_line(
     assert args.envs_per_worker is None  # train spreads the envs over the CPUs
     assert cli.main(["train", "--scenario", str(SCENARIO), "--algo", "mappo",
                      "--steps", "-3"]) == 2
-    assert capsys.readouterr().err.strip() == ("error: train: total_steps = -3: expected an "
-                                               "integer >= 1")
+    assert capsys.readouterr().err.strip() == "error: --steps = -3: expected an integer >= 1"
 
 
 def test_cli_ctrl_c_says_whether_there_is_anything_to_resume(
