@@ -25,8 +25,10 @@ def read_checkpoint(path: str | Path, what: str, fmt: str, required: Iterable[st
     try:
         data = torch.load(path, map_location="cpu", weights_only=True)
     except Exception as exc:  # torch raises many types for a bad file (pickle, zip, EOF)
-        msg = str(exc).splitlines()[0][:200] if str(exc) else ""
-        raise fail(f"not a readable torch file ({type(exc).__name__}: {msg})") from None
+        # its first sentence (torch's zip errors go on for a paragraph), whole
+        msg = str(exc).splitlines()[0].split(". ")[0][:300] if str(exc) else ""
+        raise fail(f"not a readable torch file: cut short, or not written by torch "
+                   f"({type(exc).__name__}: {msg})") from None
     if not isinstance(data, dict) or data.get("format") != fmt:
         raise fail(f"not a {what} (expected format {fmt!r})")
     if version is not None and data.get("version") != version:

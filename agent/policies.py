@@ -225,7 +225,9 @@ def load_trained_policy(run_dir: Path, model: str = "model.pt") -> TrainedPolicy
 
     try:
         ppo, algo = load_trained(run_dir, model)
-    except Exception as err:  # torch/pickle/our own loader raise many kinds for a bad file
+    except ValueError as err:  # our loader's: it names the file and the problem already
+        raise PolicyError(f"{run_dir}: cannot load the trained policy: {err}") from None
+    except Exception as err:  # torch/pickle raise many kinds for a bad file
         raise PolicyError(f"{run_dir}: cannot load the trained policy "
                           f"({type(err).__name__}: {err}); expected {model} and config.json "
                           "as written by agent.train") from None

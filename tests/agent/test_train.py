@@ -423,6 +423,14 @@ def test_a_corrupt_checkpoint_is_a_value_error_naming_the_file(
     torch.save({"format": "something else"}, path)
     with pytest.raises(ValueError, match="not a training checkpoint"):
         load_checkpoint(path)
+    model = run_dir / "model.pt"  # evaluate's message: one sentence of torch's, whole
+    model.write_bytes(model.read_bytes()[:1000])
+    with pytest.raises(PolicyError) as err:
+        load_policy(str(run_dir))
+    assert str(err.value) == (
+        f"{run_dir}: cannot load the trained policy: trained model '{model}': not a readable "
+        "torch file: cut short, or not written by torch (RuntimeError: PytorchStreamReader "
+        "failed reading zip archive: failed finding central directory)")
     with pytest.raises(ValueError, match="no such file"):
         train(SCENARIO, "mappo_paper", TINY_STEPS, run_dir=tmp_path / "new", resume=True,
               **TINY_RUN)
