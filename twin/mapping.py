@@ -203,10 +203,12 @@ def load_mapping(path: str | Path) -> Binding:
 
 def resolve_binding(role: str, spec: str, default_dir: Path, base_dir: Path) -> Binding:
     """``default`` -> the shipped FMU; a ``.yaml``/``.yml`` path -> a mapping file; a
-    ``.fmu`` path -> that FMU with the role's own variable names."""
+    ``.fmu`` path -> that FMU with the role's own variable names (``{fmu_dir}`` stands for
+    ``default_dir``, as in a mapping file)."""
     default_name = {"servo": "ServoXY.fmu", "bolt": "BoltExudyn.fmu"}.get(role)
     if spec == "default" and default_name is not None:
         return Binding.identity(role, default_dir / default_name)
+    spec = spec.replace("{fmu_dir}", str(default_dir))  # as in a mapping file's fmu field
     path = Path(spec) if Path(spec).is_absolute() else base_dir / spec
     if path.suffix in {".yaml", ".yml"}:
         binding = load_mapping(path)

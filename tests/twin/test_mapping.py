@@ -191,3 +191,11 @@ def test_fmpy_validate_runs_once_per_version_of_an_fmu_file(
     with pytest.raises(MappingError, match=r"m\.yaml: fmu ServoXY\.fmu fails fmpy validate: "
                                            "a problem"):
         check_binding(binding)
+
+
+def test_fmu_dir_stands_for_the_built_fmus_in_a_scenarios_plant_field_too(
+        tmp_path: Path, fmu_dir: Path) -> None:
+    """A mapping file's ``{fmu_dir}`` placeholder worked there only; a scenario field
+    written the same way named a path with the placeholder in it as not found."""
+    binding = resolve_binding("servo", "{fmu_dir}/VendorServo.fmu", fmu_dir, tmp_path)
+    assert binding.fmu_path == fmu_dir / "VendorServo.fmu"
