@@ -471,6 +471,10 @@ class PlantConfig(_Section):
     """Bolt/joint FMU: "default" (the shipped BoltExudyn), a ``.fmu`` or a mapping file."""
 
 
+#: Above this max tilt (deg) a scenario's plate is too thin to guide the shank: a warning.
+MAX_PLAUSIBLE_TILT_DEG = 15.0
+
+
 def _default_note(section: BaseModel, field: str) -> str:
     """For a value the file did not write: it is the default, sized for the default M12
     joint (a file for another joint that leaves it out fails on a number it never wrote)."""
@@ -681,7 +685,46 @@ class Scenario(_Section):
             lines.append(f"  warning: initial offsets reach {reach:.3g} mm from the hole axis, "
                          f"beyond the stage's {e.shaft_travel_max_mm:g} mm of travel: an "
                          "episode that starts that far off cannot be centred")
+        lines += [f"  warning: {w}" for w in self.implausible()]
         return "\n".join(lines)
+
+    def implausible(self) -> list[str]:
+        """Values that load but hardly describe a station (a unit slip, a field that does
+        nothing): warnings for ``summary``. None of the shipped scenarios has one."""
+        geo, e, sn, p = self.geometry(), self.episode, self.sensing, self.initial_pose
+        clearance, step = geo.radial_clearance_mm, e.max_shaft_move_mm
+        found = []
+        if sn.vision_noise_mm >= clearance or sn.vision_noise_deg >= geo.max_tilt_deg:
+            found.append(f"the vision noise ({sn.vision_noise_mm:g} mm, {sn.vision_noise_deg:g} "
+                         f"deg) is as large as the joint's play ({clearance:.3g} mm, "
+                         f"{geo.max_tilt_deg:.3g} deg): the station could not tell where the "
+                         "bolt is (um or mdeg written as mm or deg?)")
+        if geo.max_tilt_deg > MAX_PLAUSIBLE_TILT_DEG:
+            found.append(f"the max tilt is {geo.max_tilt_deg:.3g} deg: a "
+                         f"{geo.plate_thickness_mm:g} mm plate hardly guides the shank (m "
+                         "written as mm?)")
+        if step > 2 * clearance:
+            found.append(f"one move may take the shaft {step:g} mm, more than the hole's "
+                         f"diametral clearance ({2 * clearance:.3g} mm): a single move crosses "
+                         "the hole")
+        reach = self.station.servo_v_max_mm_s * e.step_time_s
+        if reach < step / 2:
+            found.append(f"the stage covers at most {reach:.3g} mm in a step "
+                         f"(station.servo_v_max_mm_s x episode.step_time_s), less than half "
+                         f"the {step:g} mm a move may ask: moves end far short of their target")
+        if p.distribution != "normal":  # a std other than the default: meant to apply
+            unused = sorted(name for name in ("tilt_std_deg", "offset_std_mm")
+                            if getattr(p, name) != type(p).model_fields[name].default)
+            if unused:
+                found.append(f"initial_pose.{' and '.join(unused)}: the normal distribution's "
+                             f"only, ignored under {p.distribution}")
+        reach_mm = self._farthest_initial_offset_mm()
+        if (p.distribution != "table" and reach_mm is not None
+                and p.tilt_max_deg + abs(p.bias_tilt_deg) <= e.tilt_tol_deg
+                and reach_mm <= e.offset_tol_mm):
+            found.append("every initial pose is already within tolerance: an episode has "
+                         "nothing to correct")
+        return found
 
     def _farthest_initial_offset_mm(self) -> float | None:
         """Largest radial head offset an initial pose can have (mm; the table's largest, or

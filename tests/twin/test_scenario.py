@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import hashlib
 import math
+import re
 from pathlib import Path
 from typing import Any, get_args
 
@@ -466,3 +467,34 @@ def test_a_default_the_joint_cannot_take_is_called_a_default(tmp_path: Path) -> 
                                 "initial_pose": {"tilt_max_deg": 2.9}})
     with pytest.raises(ScenarioError, match=r"tilt_max_deg = 2\.9: .* 20 mm plate$"):
         load_scenario(written)
+
+
+@pytest.mark.parametrize(("section", "fields", "warning"), [
+    ("joint", {"plate_thickness_mm": 0.012}, r"the max tilt is 89\.5 deg: a 0\.012 mm plate "
+                                             r"hardly guides the shank"),
+    ("sensing", {"vision_noise_mm": 100.0}, r"the vision noise \(100 mm, 0\.05 deg\) is as large "
+                                            r"as the joint's play \(0\.75 mm"),
+    ("episode", {"max_shaft_move_mm": 50.0}, r"one move may take the shaft 50 mm, more than the "
+                                             r"hole's diametral clearance \(1\.5 mm\)"),
+    ("station", {"servo_v_max_mm_s": 0.0001}, r"the stage covers at most 5e-06 mm in a step"),
+    ("initial_pose", {"tilt_max_deg": 0.05, "offset_max_mm": 0.0004},
+     r"every initial pose is already within tolerance"),
+    ("initial_pose", {"tilt_std_deg": 5.0}, r"initial_pose\.tilt_std_deg: the normal "
+                                            r"distribution's only, ignored under uniform"),
+])
+def test_values_that_load_but_hardly_describe_a_station_are_warned_about(
+        section: str, fields: dict[str, float], warning: str) -> None:
+    """A unit slip (m as mm, mm as um) or a field that does nothing loads, as it may be
+    meant; the summary that check-scenario and demo print warns about it."""
+    scenario = Scenario.model_validate(_with(section, **fields))
+    assert len(scenario.implausible()) == 1 + (section == "episode"), scenario.implausible()
+    assert re.match(warning, scenario.implausible()[0])
+    assert f"  warning: {scenario.implausible()[0]}" in scenario.summary().splitlines()
+
+
+def test_no_shipped_scenario_is_warned_about() -> None:
+    root = default_scenario_path().parent
+    files = sorted(root.glob("*.yaml")) + sorted(root.glob("*/*.yaml"))
+    scenarios = [load_scenario(f) for f in files if f.parent.name != "mappings"]
+    assert len(scenarios) >= 12
+    assert {s.name: s.implausible() for s in scenarios if s.implausible()} == {}
