@@ -683,6 +683,8 @@ def summary_table(results: pd.DataFrame) -> str:
         lines.append(f"{policy!s:{wp}} {acceptance!s:{wa}} {scenario!s:{ws}} "
                      f"{int(r.episodes):8d} {r.success:8.1%} {r.steps:10.1f} {int(r.jams):5d} "
                      f"{int(r.false):9d} {int(r.limited):15d} {r.reach:13.2f}")
+    lines.append("(jams, false acc, at travel limit: numbers of episodes; max travel: the "
+                 "setpoint's largest distance from the engagement position)")
     return "\n".join(lines)
 
 

@@ -168,8 +168,9 @@ def test_summary_columns_fit_long_policy_labels() -> None:
             for policy, success, steps, limited, reach in [
                 ("rule", True, 4, 0, 1.25), ("rule", False, 40, 2, 3.0),
                 ("library-mappo-s0-long-name-best", True, 3, 0, 0.5)]]
-    lines = summary_table(pd.DataFrame(rows)).splitlines()
-    assert len(lines) == 3
+    *lines, legend = summary_table(pd.DataFrame(rows)).splitlines()
+    assert len(lines) == 3 and legend.startswith("(jams, false acc, at travel limit: numbers "
+                                                 "of episodes;")
     column = lines[0].index("success") + len("success")  # right-aligned under it
     assert lines[1][column - len("50.0%"):column] == "50.0%"
     assert lines[2][column - len("100.0%"):column] == "100.0%"
