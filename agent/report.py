@@ -304,21 +304,25 @@ def plot_success_rate(data: ReportData) -> Figure:
 
 
 def plot_outcomes(data: ReportData) -> Figure:
-    """Stacked bars: share of each outcome per scenario and policy."""
-    groups = list(data.results.groupby(["scenario", "label"], sort=False))
-    fig = _figure(max(6.0, 0.7 * len(groups) + 2), 4.2)
+    """Stacked horizontal bars: share of each outcome per scenario and policy, one row each
+    (grouped by scenario, top to bottom), so that the labels stay readable with many."""
+    order = {name: i for i, name in enumerate(data.scenarios)}
+    rank = {label: i for i, label in enumerate(data.labels)}
+    groups = sorted(data.results.groupby(["scenario", "label"], sort=False),
+                    key=lambda g: (order[g[0][0]], rank[g[0][1]]))
+    fig = _figure(9.0, max(2.5, 0.28 * len(groups) + 1.2))
     ax = fig.add_subplot()
-    bottom = np.zeros(len(groups))
+    rows = np.arange(len(groups))
+    left = np.zeros(len(groups))
     for name in OUTCOMES:
         share = np.array([(g["outcome"] == name).mean() for _, g in groups])
         if share.any():
-            ax.bar(range(len(groups)), share, 0.7, bottom=bottom, label=name,
-                   color=OUTCOME_COLOURS[name])
-            bottom += share
-    ax.set_xticks(range(len(groups)), [f"{s}\n{lab}" for (s, lab), _ in groups], rotation=30,
-                  ha="right", fontsize=7)
-    ax.set_ylabel("share of episodes")
-    ax.set_ylim(0, 1)
+            ax.barh(rows, share, 0.75, left=left, label=name, color=OUTCOME_COLOURS[name])
+            left += share
+    ax.set_yticks(rows, [f"{s} · {lab}" for (s, lab), _ in groups], fontsize=7)
+    ax.invert_yaxis()  # the first scenario on top
+    ax.set_xlabel("share of episodes")
+    ax.set_xlim(0, 1)
     ax.legend(fontsize=8, loc="upper left", bbox_to_anchor=(1, 1))
     return fig
 
@@ -561,7 +565,7 @@ def _sources_html(data: ReportData) -> str:
         rows = data.results[data.results["source"] == i]
         plants = ", ".join(sorted(map(str, rows["plant"].unique()))) if "plant" in rows else "?"
         policies = (data.manifests[i].get("policies") or {}) if i < len(data.manifests) else {}
-        what = "; ".join(f"{html.escape(str(k))} = <code>{html.escape(str(v.get('spec')))}"
+        what = "; ".join(f"{html.escape(str(k))} = <code>{html.escape(_artefact(v.get('spec')))}"
                          f"</code> ({html.escape(str(v.get('fingerprint')))})"
                          for k, v in policies.items() if isinstance(v, dict))
         items.append(f"<li><code>{html.escape(str(path))}</code>: {len(rows)} episodes, "
@@ -570,6 +574,15 @@ def _sources_html(data: ReportData) -> str:
                      f"{int(rows['seed'].max())}"
                      + (f"<br>policy artefacts: {what}" if what else "") + "</li>")
     return "<ul class=\"meta\">" + "".join(items) + "</ul>"
+
+
+def _artefact(spec: Any) -> str:
+    """A policy's file: a run folder's spec stands for its final ``model.pt``."""
+    spec = str(spec)
+    if spec in {"rule", "geometric", "random"} or PurePath(spec).suffix in {
+            ".pt", ".fmu", ".yaml", ".yml"}:
+        return spec
+    return str(PurePath(spec) / "model.pt")
 
 
 def _count(n: int, one: str, many: str = "") -> str:

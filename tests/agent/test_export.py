@@ -223,6 +223,7 @@ def test_evaluate_with_the_policy_fmu_gives_the_torch_results(
     assert cli.main(["report", str(out)]) == 0  # the report names each artefact
     html = (out / "report" / "report.html").read_text()
     assert f"controller:{policy_fmu.resolve()}:" in html and str(mapping) in html
+    assert f"<code>{shaft_run / 'model.pt'}</code>" in html  # a run folder: its model.pt
 
 
 # --------------------------------------------------------------------------- bad input
