@@ -45,7 +45,7 @@ def main() -> None:
     samples: list[tuple[int, float]] = []
     rss_start = rss_mb()
     reset_time = 0.0
-    for i in tqdm(range(args.resets), desc="resets", unit="reset"):
+    for i in tqdm(range(args.resets), desc="resets (and their steps)", unit="reset"):
         t0 = time.perf_counter()
         env.reset(seed=i)
         reset_time += time.perf_counter() - t0
