@@ -270,8 +270,10 @@ def check_plant(scenario: Scenario, source: str = "<scenario>") -> tuple[Binding
 
 
 #: How closely (relative and absolute, deg or mm) the bolt FMU's pose right after its
-#: initialisation must match the pose it was set to (``FmuPlant._check_initial_pose``).
-POSE_ECHO_TOL = 1e-3
+#: initialisation must match the pose it was set to (``FmuPlant._check_initial_pose``): loose
+#: enough for a vendor model that settles a little as it initialises, far tighter than a
+#: unit slip (x 57 for deg read as rad, x 1000 for mm as m) or a sign.
+POSE_ECHO_TOL = 1e-2
 
 
 class FmuPlant:

@@ -210,6 +210,19 @@ def test_a_bolt_mapping_that_misreads_the_pose_is_an_error(
     assert "Traceback" not in err and err.count("\n") == 1
 
 
+def test_a_bolt_that_settles_a_little_as_it_initialises_is_accepted(
+        tmp_path: Path, fmu_dir: Path) -> None:
+    """Within 1 % (and 0.01 deg or mm) of the pose it was set to: a vendor model may settle
+    a little at initialisation; 5 % off is refused."""
+    for scale, code in ((1.005, 0), (1.05, 2)):
+        mapping = bolt_identity(tmp_path, fmu_dir)
+        mapping.write_text(mapping.read_text().replace(
+            "  s_x_mm: {variable: s_x_mm}", f"  s_x_mm: {{variable: s_x_mm, scale: {scale}}}"))
+        path = scenario_with(tmp_path, ROOT / "scenarios" / "default.yaml",
+                             **{"bolt_fmu: default": f"bolt_fmu: {mapping}"})
+        assert cli(["check-scenario", str(path)]) == code, scale
+
+
 def test_a_fmu_with_part_of_the_shipped_parameters_is_an_error(
         tmp_path: Path, fmu_dir: Path, capsys: pytest.CaptureFixture[str]) -> None:
     """A ServoXY rebuild that renamed kp_per_s: the twin cannot set it; a mapping that
