@@ -450,13 +450,20 @@ def plot_envelope(data: ReportData) -> Figure:
                                color=OUTCOME_COLOURS[kind], label=kind,
                                marker="o" if kind == "success" else "x")
             ax.set_title(f"{label} · {name}", fontsize=8)
-            ax.set_xlim(left=0)
-            ax.set_ylim(bottom=0)
             ax.tick_params(labelsize=7)
+            if rows.empty:  # a policy of another folder: it did not play this scenario
+                ax.text(0.5, 0.5, "not evaluated here", ha="center", va="center",
+                        transform=ax.transAxes, fontsize=7, color="0.5")
             if i == len(labels) - 1:
                 ax.set_xlabel("initial max |θ| (deg)", fontsize=8)
             if j == 0:
                 ax.set_ylabel("initial radial S (mm)", fontsize=8)
+    for j, name in enumerate(scenarios):  # each column's limits from all of its episodes
+        rows = data.results[data.results["scenario"] == name]  # (an empty panel fixed 0-1)
+        top = [float(rows[c].max()) if len(rows) else 1.0
+               for c in ("init_tilt_max_deg", "init_offset_radial_mm")]
+        axes[0, j].set_xlim(0, 1.05 * top[0] or 1.0)
+        axes[0, j].set_ylim(0, 1.05 * top[1] or 1.0)
     handles: dict[str, Any] = {}
     for ax in axes.flat:
         for handle, name in zip(*ax.get_legend_handles_labels(), strict=True):

@@ -12,6 +12,7 @@ import shutil
 import subprocess
 from pathlib import Path
 
+import numpy as np
 import pandas as pd
 import pytest
 
@@ -23,6 +24,7 @@ from agent.report import (
     compare,
     load_report_data,
     main,
+    plot_envelope,
     wilson_interval,
     write_report,
 )
@@ -201,6 +203,14 @@ def test_scenarios_of_one_name_but_other_contents_stay_apart(folders: tuple[Path
         ("m12-measured-poses", "rule [both]"): 2, ("m12-measured-poses", "random"): 2,
         ("default [edited]", "rule [edited]"): 2}
     assert set(data.trajectories["scenario"]) == set(data.scenarios)
+    # the envelope: a policy's empty panel (not played there) no longer sets its column's
+    # limits to 0-1, which hid the episodes beyond them
+    axes = np.array(plot_envelope(data).axes).reshape(len(data.labels), len(data.scenarios))
+    for j, name in enumerate(data.scenarios):
+        rows = data.results[data.results["scenario"] == name]
+        for ax in axes[:, j]:
+            assert ax.get_xlim()[1] >= rows["init_tilt_max_deg"].max() > 0
+            assert ax.get_ylim()[1] >= rows["init_offset_radial_mm"].max() > 0
 
 
 def test_a_report_out_that_is_a_folder_is_one_error(folders: tuple[Path, Path], tmp_path: Path,
