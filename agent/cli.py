@@ -193,7 +193,7 @@ def add_export_parser(subparsers: Any) -> argparse.ArgumentParser:
     p.add_argument("--scenario", default=None,
                    help="--fmu, --ssp: scenario whose joint and station parameters the FMU's "
                         "start values (and the loop) get (default: the run's training "
-                        "scenario if it trained on one, else the default scenario)")
+                        "scenario; required for a run trained on several)")
     p.add_argument("--pose", type=float, nargs=4, default=None,
                    metavar=("THETA_XZ", "THETA_YZ", "S_X", "S_Y"),
                    help="--ssp: initial bolt pose (deg, deg, mm, mm; default: the "

@@ -73,23 +73,34 @@ class ExportError(ValueError):
 
 # --------------------------------------------------------------------------- the run
 def training_scenario(spec: Path) -> tuple[str | None, str]:
-    """The scenario file a run trained on, for an export's start values when no
-    ``--scenario`` is given, and a note saying whose they are: the run's own file when it
-    trained on one that is still there, else None (the default scenario) with the reason."""
+    """The scenario file an export's start values come from when no ``--scenario`` is
+    given: the run's own training scenario, with a note saying so. ``ExportError`` where
+    that joint is not known for sure: a run trained on several scenarios (a library
+    policy), or whose file has changed since the run read it (``config.json`` keeps its
+    text) or is gone; a run that names none (older runs) takes the default scenario."""
     try:
         run_dir, _ = run_spec(str(spec))
-        paths = json.loads((run_dir / "config.json").read_text(encoding="utf-8"))[
-            "scenario_paths"]
-    except (PolicyError, OSError, ValueError, KeyError, TypeError):
-        paths = None
-    if isinstance(paths, list) and len(paths) == 1 and Path(str(paths[0])).is_file():
-        return str(paths[0]), (f"note: start values from the run's training scenario "
-                               f"{paths[0]} (--scenario FILE for another joint)")
-    why = (f"the run trained on {len(paths)} scenarios" if isinstance(paths, list)
-           and len(paths) > 1 else f"the run's training scenario {paths[0]} is gone"
-           if isinstance(paths, list) and paths else "the run names no training scenario")
-    return None, (f"note: start values from the default scenario ({why}); give --scenario "
-                  "FILE for the joint it will run")
+        config = json.loads((run_dir / "config.json").read_text(encoding="utf-8"))
+        paths, texts = config["scenario_paths"], config.get("scenario_contents") or {}
+    except (PolicyError, OSError, ValueError, KeyError, TypeError, AttributeError):
+        paths, texts = None, {}
+    if not isinstance(paths, list) or not paths:
+        return None, ("note: start values from the default scenario (the run names no "
+                      "training scenario); give --scenario FILE for the joint it will run")
+    ask = "give --scenario FILE for the joint the FMU will run"
+    if len(paths) > 1:
+        raise ExportError(f"{spec}: the run trained on {len(paths)} scenarios (one policy for "
+                          f"all of them): {ask} (a master sets each joint's own parameters)")
+    path = Path(str(paths[0]))
+    try:
+        text = path.read_text(encoding="utf-8")
+    except (OSError, ValueError):
+        raise ExportError(f"{spec}: the run's training scenario {path} is gone: {ask}") from None
+    if str(path) in texts and texts[str(path)] != text:
+        raise ExportError(f"{spec}: the run's training scenario {path} has changed since the "
+                          f"run read it: {ask}")
+    return str(path), (f"note: start values from the run's training scenario {path} "
+                       "(--scenario FILE for another joint)")
 
 
 def load_run(spec: Path) -> tuple[PPO, AlgoConfig]:

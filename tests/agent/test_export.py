@@ -344,23 +344,38 @@ def test_the_policy_fmu_starts_with_the_scenarios_parameters(
     # for a run trained on another joint), said in a note; a library run: the default's
     import json
     import shutil
+    import tempfile
 
-    notes = []
-    for trained in ([str(m8)], [str(m8), str(default_scenario_path())]):
-        run = tmp_path / f"run{len(trained)}"
+    def trained_on(paths: list[Path], text: str | None = None) -> Path:
+        run = Path(tempfile.mkdtemp(dir=tmp_path)) / "run"
         shutil.copytree(shaft_run, run)
         config = json.loads((run / "config.json").read_text())
-        (run / "config.json").write_text(json.dumps({**config, "scenario_paths": trained}))
-        capsys.readouterr()
-        assert cli.main(["export", str(run), "--fmu", str(tmp_path / "r.fmu")]) == 0
-        notes.append(capsys.readouterr().out.splitlines()[-1])
-    assert notes == [f"note: start values from the run's training scenario {m8} (--scenario "
-                     "FILE for another joint)",
-                     "note: start values from the default scenario (the run trained on 2 "
-                     "scenarios); give --scenario FILE for the joint it will run"]
+        contents = {str(p): p.read_text() if text is None else text for p in paths}
+        (run / "config.json").write_text(json.dumps(
+            {**config, "scenario_paths": [str(p) for p in paths],
+             "scenario_contents": contents}))
+        return run
+
+    capsys.readouterr()
+    assert cli.main(["export", str(trained_on([m8])), "--fmu", str(tmp_path / "r.fmu")]) == 0
+    assert capsys.readouterr().out.splitlines()[-1] == (
+        f"note: start values from the run's training scenario {m8} (--scenario FILE for "
+        "another joint)")
+    # a joint not known for sure: an error that says what to give (it took the default's)
+    ask = "give --scenario FILE for the joint the FMU will run"
+    moved = Path(shutil.copy(m8, tmp_path / "moved.yaml"))
+    gone = trained_on([moved])
+    moved.unlink()
+    for run, problem in (
+            (trained_on([m8, default_scenario_path()]), "the run trained on 2 scenarios "
+             f"(one policy for all of them): {ask}"),
+            (trained_on([m8], text="name: m8-fine\n"), f"the run's training scenario {m8} "
+             f"has changed since the run read it: {ask}"),
+            (gone, f"the run's training scenario {moved} is gone: {ask}")):
+        assert cli.main(["export", str(run), "--fmu", str(tmp_path / "s.fmu")]) == 2
+        assert problem in capsys.readouterr().err
     for files, scenario in zip(built, [load_scenario(m8), load_default_scenario(),
-                                       load_scenario(m8), load_default_scenario()],
-                               strict=True):
+                                       load_scenario(m8)], strict=True):
         root = ET.fromstring(files["modelDescription.xml"])
         start = {v.get("name"): float(v.find("Real").get("start"))  # type: ignore[union-attr]
                  for v in root.iter("ScalarVariable") if v.get("causality") == "parameter"}
