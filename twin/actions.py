@@ -82,16 +82,25 @@ def action_space(action_type: str) -> spaces.Space[Any]:
 
 
 def _vector(action: Any, size: int, what: str) -> np.ndarray:
-    try:
-        a = np.asarray(action, dtype=float).reshape(-1)
-    except (TypeError, ValueError):
-        a = np.empty(0)
+    raw = np.asarray(action) if not isinstance(action, (str, bytes)) else np.empty(0, str)
+    # numbers only: NumPy would read "0.5", True or a date as one
+    a = raw.astype(float).reshape(-1) if raw.dtype.kind in "iuf" else np.empty(0)
     if a.size != size:
         raise ValueError(f"{what} action {action!r}: expected {size} numbers")
     if not np.isfinite(a).all():  # NaN would reach the servo as a setpoint, a "plant error"
         raise ValueError(f"{what} action {action!r}: not finite; expected {size} numbers "
                          "(a policy that diverged?)")
     return np.clip(a, -1.0, 1.0)
+
+
+def tree_path(value: Any) -> int:
+    """A tree action's ``path``: one whole number 0..len(TREE_ACTIONS) - 1 (an int, a NumPy
+    integer or a one-element integer array, as a sampler gives it); ``ValueError`` else."""
+    a = np.asarray(value) if not isinstance(value, (str, bytes, bool)) else np.empty(0)
+    if a.size == 1 and a.dtype.kind in "iu" and 0 <= int(a.reshape(-1)[0]) < len(TREE_ACTIONS):
+        return int(a.reshape(-1)[0])
+    raise ValueError(f"tree action path = {value!r}: expected an integer 0.."
+                     f"{len(TREE_ACTIONS) - 1}")
 
 
 def shaft_move(action: Any, action_type: str, estimate: Pose, context: JointContext,
@@ -110,9 +119,7 @@ def shaft_move(action: Any, action_type: str, estimate: Pose, context: JointCont
         if not isinstance(action, Mapping) or not {"path", "magnitude"} <= set(action):
             raise ValueError(f"tree action {action!r}: expected a dict with 'path' (0.."
                              f"{len(TREE_ACTIONS) - 1}) and 'magnitude' (2 numbers)")
-        path = int(action["path"])
-        if not 0 <= path < len(TREE_ACTIONS):
-            raise ValueError(f"tree action path = {path}: expected 0..{len(TREE_ACTIONS) - 1}")
+        path = tree_path(action["path"])
         m = _vector(action["magnitude"], 2, "tree magnitude")
         move = _tree_move(TREE_ACTIONS[path], m, estimate, context, rotation_model)
     else:
@@ -123,7 +130,7 @@ def shaft_move(action: Any, action_type: str, estimate: Pose, context: JointCont
 def asked_tilt_change(action: Any, context: JointContext) -> tuple[float, float] | None:
     """The tilt change (d theta_xz, d theta_yz; deg) a ``tree`` action's rotation leaves ask
     for (0 on an axis that translates); None when neither root rotates."""
-    leaves = TREE_ACTIONS[int(action["path"])]
+    leaves = TREE_ACTIONS[tree_path(action["path"])]
     rot_x, rot_y = leaves[0] == "M_y", leaves[1] == "M_x"
     if not (rot_x or rot_y):
         return None

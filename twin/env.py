@@ -72,7 +72,7 @@ from __future__ import annotations
 import logging
 import math
 from collections import deque
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import asdict, dataclass
 from typing import Any, ClassVar, Literal
 
@@ -152,16 +152,22 @@ class _Joint:
     plant: Plant | None = None
 
 
+#: How far (mm, plus a quarter of the radial clearance) a reported pose may put the shank
+#: through the hole wall before the env calls it impossible (``BoltPostureEnv._impossible``).
+IMPOSSIBLE_WALL_MM = 0.1
 #: The keys ``BoltPostureEnv.reset`` reads from ``options``.
 RESET_OPTIONS = frozenset({"scenario", "pose"})
 
 
 def _pose_option(value: Any) -> BoltPose:
     """``options["pose"]`` as a pose: four finite numbers (deg, deg, mm, mm)."""
-    try:
-        numbers = [float(v) for v in value]
-    except (TypeError, ValueError):
-        numbers = []
+    numbers: list[float] = []
+    if isinstance(value, (Sequence, np.ndarray)) and not isinstance(value, (str, bytes)):
+        try:  # a sequence of four numbers (not a string of digits, a dict's keys, a set)
+            numbers = [float(v) for v in value if not isinstance(v, (str, bytes, bool))]
+        except (TypeError, ValueError):
+            numbers = []
+        numbers = numbers if len(numbers) == len(value) else []
     if len(numbers) != len(BoltPose._fields) or not all(map(math.isfinite, numbers)):
         raise ValueError(f"options['pose'] = {value!r}: expected four finite numbers "
                          f"({', '.join(BoltPose._fields)}; deg, deg, mm, mm)")
@@ -258,6 +264,23 @@ class BoltPostureEnv(gym.Env[np.ndarray, Any]):
             self.context.max_move_mm, (float(move[0]), float(move[1])))
         return np.array(planned)
 
+    def _impossible(self, pose: BoltPose) -> str:
+        """Why the plant's reported pose cannot be (the shank through the hole wall by
+        more than ``IMPOSSIBLE_WALL_MM`` plus a quarter of the clearance; a mapping's output
+        scale or variable gone wrong on an axis that starts at 0, which the reset's check
+        cannot see), or "" (the twin's own episodes stay within 0.021 mm)."""
+        g = self.geometry
+        excess = max(g.edge_offsets_mm(*pose, BEARING_GAP_MM)) - g.radial_clearance_mm
+        allowed = IMPOSSIBLE_WALL_MM + 0.25 * g.radial_clearance_mm
+        if excess <= allowed:
+            return ""
+        source = getattr(getattr(self.plant, "bolt", None), "source", "the bolt model")
+        shown = ", ".join(f"{name} {value:.4g}" for name, value in zip(pose._fields, pose,
+                                                                        strict=True))
+        return (f"{source}: the plant reports a pose the joint cannot hold ({shown}: the "
+                f"shank {excess:.3g} mm through the hole wall, more than {allowed:.3g}): a "
+                "wrong output scale or variable in the mapping?")
+
     def _not_initialised(self, err: Exception, pose: BoltPose) -> ScenarioError:
         """The error for a plant that does not initialise at ``pose``: in the controller's
         file's name where the controller FMU failed, else in the scenario's."""
@@ -275,16 +298,21 @@ class BoltPostureEnv(gym.Env[np.ndarray, Any]):
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None
               ) -> tuple[np.ndarray, dict[str, Any]]:
         super().reset(seed=seed)
-        options = options or {}
+        options = {} if options is None else options
+        if not isinstance(options, Mapping):
+            raise ValueError(f"options = {options!r}: expected a dict (keys "
+                             f"{', '.join(sorted(RESET_OPTIONS))}) or None")
         unknown = sorted(set(options) - RESET_OPTIONS, key=str)
         if unknown:  # a typo would silently draw a random pose instead
             raise ValueError(f"options {unknown}: not a reset option; expected "
                              f"{', '.join(sorted(RESET_OPTIONS))}")
         if "scenario" in options:
-            index = int(options["scenario"])
-            if not 0 <= index < len(self._joints):
-                raise ValueError(f"options['scenario'] = {index}: expected 0.."
+            index = options["scenario"]
+            if isinstance(index, bool) or not isinstance(index, (int, np.integer)) \
+                    or not 0 <= index < len(self._joints):
+                raise ValueError(f"options['scenario'] = {index!r}: expected an integer 0.."
                                  f"{len(self._joints) - 1}")
+            index = int(index)
         else:
             index = int(self.np_random.integers(len(self._joints))) if len(self._joints) > 1 \
                 else 0
@@ -328,7 +356,8 @@ class BoltPostureEnv(gym.Env[np.ndarray, Any]):
                 out = plant.step_controlled(tuple(self._frames[0]))
                 # it keeps to the travel circle itself: take its setpoint as it is
                 applied = self._move_to(np.array(plant.controller_setpoint()), limit=False)
-            error = None if out.is_finite() else "the plant returned non-finite outputs"
+            error = ("the plant returned non-finite outputs" if not out.is_finite()
+                     else self._impossible(out.pose) or None)
         except (BoltModelError, FMUError, ValueError) as err:
             error = str(err)
         if error is not None:  # a plant fault truncates the episode; the state is unknown

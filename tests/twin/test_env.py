@@ -404,20 +404,31 @@ def test_bad_reset_options_and_actions_are_errors_that_say_what_was_expected() -
         with pytest.raises(ValueError, match=r"options \['posee'\]: not a reset option; "
                                              r"expected pose, scenario"):
             env.reset(seed=0, options={"posee": (0.5, 0.0, 0.1, 0.0)})
-        for pose in ((math.nan, 0.0, 0.0, 0.0), (1.0, 2.0), "pose", None):
+        for pose in ((math.nan, 0.0, 0.0, 0.0), (1.0, 2.0), "pose", None, "0000",
+                     {0.1: 0, 0.2: 0, 0.3: 0, 0.4: 0}, {0.1, 0.2, 0.3, 0.4}, (0.1, 0, 0, "0")):
             with pytest.raises(ValueError, match=r"options\['pose'\] = .*: expected four "
                                                  r"finite numbers \(theta_xz_deg, "):
                 env.reset(seed=0, options={"pose": pose})
-        env.reset(seed=0, options={"pose": (0.5, 0.0, 0.1, 0.0)})
+        for options, message in (([1], r"options = \[1\]: expected a dict"),
+                                 ({"scenario": None}, r"options\['scenario'\] = None: "
+                                                      r"expected an integer 0\.\.0")):
+            with pytest.raises(ValueError, match=message):
+                env.reset(seed=0, options=options)
+        env.reset(seed=0, options={"pose": np.array([0.5, 0.0, 0.1, 0.0])})
         for action, message in (
                 ({"path": 0, "magnitude": np.array([0.5, math.nan], np.float32)},
                  r"tree magnitude action .*: not finite; expected 2 numbers"),
                 ([0.1, 0.2], r"tree action \[0\.1, 0\.2\]: expected a dict with 'path' "),
                 ({"path": 0, "magnitude": "big"}, r"tree magnitude action 'big': expected 2 "
-                                                  r"numbers")):
+                                                  r"numbers"),
+                # NumPy would read these as numbers: a string, a bool, a float path
+                ({"path": 0, "magnitude": ["0.1", "0.2"]}, r"expected 2 numbers"),
+                ({"path": 0, "magnitude": [True, False]}, r"expected 2 numbers"),
+                *(({"path": p, "magnitude": [0.1, 0.1]}, r"tree action path = .*: expected an "
+                   r"integer 0\.\.3") for p in (None, math.inf, 1.7, "2", True, 4, -1))):
             with pytest.raises(ValueError, match=message):
                 env.step(action)
-        *_, info = env.step({"path": 0, "magnitude": [0.1, 0.1]})
+        *_, info = env.step({"path": np.array([0]), "magnitude": [0.1, 0.1]})  # a sampler's
         assert info["failure"] is None  # the episode went on after the refused actions
     finally:
         env.close()

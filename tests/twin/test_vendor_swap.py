@@ -210,6 +210,31 @@ def test_a_bolt_mapping_that_misreads_the_pose_is_an_error(
     assert "Traceback" not in err and err.count("\n") == 1
 
 
+def test_a_misread_axis_that_starts_at_zero_ends_the_episode_as_a_plant_error(
+        tmp_path: Path, fmu_dir: Path) -> None:
+    """Tilt-only initial errors: every reset sets s_x = 0, which a x 1000 output reads as 0
+    too, so the reset's check passes; the first move then reads the head hundreds of mm
+    through the wall, and the episode ends as a plant error naming the mapping (the demo
+    used to report an offset of 601 mm as an uncorrected episode)."""
+    mapping = bolt_identity(tmp_path, fmu_dir)
+    mapping.write_text(mapping.read_text().replace(
+        "  s_x_mm: {variable: s_x_mm}", "  s_x_mm: {variable: s_x_mm, scale: 1000.0}"))
+    path = scenario_with(tmp_path, ROOT / "scenarios" / "default.yaml",
+                         **{"bolt_fmu: default": f"bolt_fmu: {mapping}",
+                            "offset_max_mm: 0.6": "offset_max_mm: 0.0"})
+    env = BoltPostureEnv(load_scenario(path), action_type="shaft", plant="fmu")
+    try:
+        env.reset(seed=0)
+        *_, truncated, info = env.step(np.array([0.5, 0.0], np.float32))
+    finally:
+        env.close()
+    assert truncated and info["failure"] == "plant_error"
+    assert re.match(rf"{re.escape(str(mapping))}: the plant reports a pose the joint cannot "
+                    r"hold \(.*s_x_mm [-0-9.]+, .*: the shank [0-9.]+ mm through the hole "
+                    r"wall, more than 0\.287\): a wrong output scale or variable in the "
+                    r"mapping\?", info["error"]), info["error"]
+
+
 def test_a_bolt_that_settles_a_little_as_it_initialises_is_accepted(
         tmp_path: Path, fmu_dir: Path) -> None:
     """Within 1 % (and 0.01 deg or mm) of the pose it was set to: a vendor model may settle
