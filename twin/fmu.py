@@ -26,6 +26,7 @@ import logging
 import os
 import re
 import shutil
+import struct
 import tempfile
 import weakref
 import zipfile
@@ -241,6 +242,33 @@ def _fmi2_callbacks(token: int) -> fmi2CallbackFunctions:
 
 
 # ------------------------------------------------------------------------------ file checks
+
+
+def elf_cut_short(path: Path) -> str:
+    """Why a 64-bit little-endian ELF shared library is cut short (its headers or segments
+    reach past its end), or "". Loading such a file maps pages that do not exist, and the
+    first touch kills the process with SIGBUS, where a plain load error could be said; a
+    file that is not such an ELF is left to the loader (which says so itself)."""
+    try:
+        with path.open("rb") as f:
+            head = f.read(64)
+            size = path.stat().st_size
+            if len(head) < 64 or head[:4] != b"\x7fELF" or head[4:6] != b"\x02\x01":
+                return ""
+            phoff, shoff = struct.unpack_from("<QQ", head, 32)
+            phentsize, phnum, shentsize, shnum = struct.unpack_from("<HHHH", head, 54)
+            ends = [phoff + phentsize * phnum, shoff + shentsize * shnum]
+            f.seek(phoff)
+            table = f.read(phentsize * phnum)
+    except OSError:
+        return ""
+    for k in range(len(table) // 56 if phentsize == 56 else 0):  # p_offset + p_filesz
+        offset, _, _, filesz = struct.unpack_from("<QQQQ", table, k * 56 + 8)
+        ends.append(offset + filesz)
+    need = max(ends)
+    return "" if need <= size else (f"{path.name} is cut short: its ELF headers reach byte "
+                                    f"{need}, the file has {size} (a damaged or partly copied "
+                                    "FMU: build or copy it again)")
 
 
 def _binary_member(fmi_version: str, model_identifier: str) -> str:
@@ -493,6 +521,10 @@ class CoSimFMU:
         kwargs = dict(guid=self.model_description.guid, unzipDirectory=str(self.unzip_dir),
                       modelIdentifier=self.model_identifier, instanceName=self.instance_name)
         v2 = self.fmi_version == "2.0"
+        short = elf_cut_short(self.unzip_dir / _binary_member(self.fmi_version,
+                                                              self.model_identifier))
+        if short:
+            raise FMUFileError(self.path, f"cannot load the binary ({short})")
         cwd = os.getcwd()
         try:
             slave = FMU2Slave(**kwargs) if v2 else FMU3Slave(**kwargs)

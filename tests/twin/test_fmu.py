@@ -88,6 +88,29 @@ def test_corrupt_member_is_detected(servo_fmu_path: Path, tmp_path: Path) -> Non
         CoSimFMU(path)
 
 
+@pytest.mark.parametrize("keep", [5000, 0.5, -10])
+def test_a_binary_cut_short_is_an_error_not_a_crash(servo_fmu_path: Path, tmp_path: Path,
+                                                    keep: float) -> None:
+    """A .so re-zipped after a partial copy loads, then kills the process with SIGBUS when
+    a missing page is touched (every command died with 'Bus error', folders left behind);
+    its ELF headers tell it is short before it is loaded."""
+    path = tmp_path / "short.fmu"
+    with zipfile.ZipFile(servo_fmu_path) as src, zipfile.ZipFile(path, "w") as dst:
+        for item in src.infolist():
+            data = src.read(item)
+            if item.filename.endswith(".so"):
+                data = data[:int(keep * len(data)) if isinstance(keep, float) else keep]
+            dst.writestr(item, data)
+    fmu = CoSimFMU(path)
+    try:
+        with pytest.raises(FMUFileError, match=r"short\.fmu: cannot load the binary \(ServoXY"
+                                               r"\.so is cut short: its ELF headers reach "
+                                               r"byte \d+, the file has \d+ \(a damaged"):
+            fmu.instantiate()
+    finally:
+        fmu.close()
+
+
 def test_directory_instead_of_file(tmp_path: Path) -> None:
     with pytest.raises(FMUFileError, match="is a directory"):
         CoSimFMU(tmp_path)
