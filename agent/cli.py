@@ -262,10 +262,23 @@ def main(argv: Sequence[str] | None = None) -> int:
         from twin.cli import main as run
 
         parser = build_parser()
-    except KeyboardInterrupt:
+    except (KeyboardInterrupt, ImportError) as err:
+        if not _interrupted(err):  # a real ImportError: a broken install, said as it is
+            raise
         print("\ninterrupted", file=sys.stderr)
         return 130
     return run(argv, parser)
+
+
+def _interrupted(err: BaseException | None) -> bool:
+    """Whether ``err`` is a Ctrl-C, or an error raised while handling one (NumPy turns an
+    interrupt during its import into an ImportError about a bad install)."""
+    seen = 0
+    while err is not None and seen < 20:
+        if isinstance(err, KeyboardInterrupt):
+            return True
+        err, seen = err.__cause__ or err.__context__, seen + 1
+    return False
 
 
 if __name__ == "__main__":

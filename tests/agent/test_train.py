@@ -555,6 +555,23 @@ def test_cli_ctrl_c_while_the_modules_load_is_one_line(
     assert cli.main(["demo"]) == 130
     assert capsys.readouterr().err == "\ninterrupted\n"
 
+    def numpy_like() -> None:  # NumPy re-raises an interrupt in its import as ImportError
+        try:
+            raise KeyboardInterrupt
+        except KeyboardInterrupt:
+            raise ImportError("numpy: the C extensions failed to import") from None
+
+    monkeypatch.setattr(cli, "build_parser", numpy_like)
+    assert cli.main(["demo"]) == 130
+    assert capsys.readouterr().err == "\ninterrupted\n"
+
+    def broken() -> None:  # a real ImportError stays one
+        raise ImportError("no module named exudyn")
+
+    monkeypatch.setattr(cli, "build_parser", broken)
+    with pytest.raises(ImportError, match="exudyn"):
+        cli.main(["demo"])
+
 
 def test_sigterm_ends_training_like_ctrl_c(tmp_path: Path) -> None:
     """A scheduler's SIGTERM: the interrupt message and exit 130, the workers closed and no
