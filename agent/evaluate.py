@@ -766,7 +766,9 @@ def _others_note(out: Path, tasks: Sequence[EvalTask]) -> str:
     manifest = _read_manifest(out)
     asked = {"policies": {t.policy_key for t in tasks},
              "scenarios": {t.scenario_key for t in tasks}}
-    others = {section: [key for key in (manifest.get(section) or {}) if key not in keys]
+    others = {section: [_shown(section, key, entry)
+                        for key, entry in (manifest.get(section) or {}).items()
+                        if key not in keys]
               for section, keys in asked.items()}
     if not any(others.values()):
         return ""
@@ -774,6 +776,13 @@ def _others_note(out: Path, tasks: Sequence[EvalTask]) -> str:
     return (f"note: {out} also keeps finished episodes of an earlier evaluate ({kept}); "
             "the table above and the result files hold this command's only: give them "
             "again in --policy / --scenarios to tabulate them together")
+
+
+def _shown(section: str, key: str, entry: Any) -> str:
+    """A manifest entry as the user knows it: a scenario by its file's name."""
+    if section == "scenarios" and isinstance(entry, dict) and entry.get("file"):
+        return Path(str(entry["file"])).name
+    return key
 
 
 def _read_manifest(out: Path) -> dict[str, Any]:

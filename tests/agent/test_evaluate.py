@@ -457,6 +457,10 @@ def test_an_out_folder_with_other_policies_says_the_tables_hold_this_commands_on
            "geometric); the table above and the result files hold this command's only" \
         in printed
     assert set(pd.read_parquet(out / "results.parquet")["policy"]) == {"rule"}
-    assert main(["--policy", "rule", "geometric", *base]) == 0  # all of it again: no note
+    m8 = ["--scenarios", str(REPO / "scenarios" / "m8_fine.yaml"), *base[2:]]
+    assert main(["--policy", "rule", *m8]) == 0  # a scenario it did not ask for: by file
+    assert "(policies geometric; scenarios default.yaml)" in capsys.readouterr().out
+    both = ["--scenarios", str(DEFAULT), str(REPO / "scenarios" / "m8_fine.yaml"), *base[2:]]
+    assert main(["--policy", "rule", "geometric", *both]) == 0  # all of it again: no note
     assert "note:" not in capsys.readouterr().out
     assert set(pd.read_parquet(out / "results.parquet")["policy"]) == {"rule", "geometric"}
