@@ -185,6 +185,15 @@ def load_mapping(path: str | Path) -> Binding:
             if not (math.isfinite(var.scale) and var.scale != 0.0):
                 raise _error(path, f"{section}.{name}.scale", var.scale,
                              "expected a finite, non-zero unit factor")
+    for sections in (("inputs", "episode_parameters"), ("outputs",)):  # written / read
+        seen: dict[str, str] = {}
+        for section in sections:
+            for name, var in getattr(spec, section).items():
+                if var.variable in seen:  # one value would overwrite (or stand for) another
+                    raise _error(path, f"{section}.{name}", var.variable,
+                                 f"FMU variable also mapped to {seen[var.variable]}; expected "
+                                 "a variable of its own for each")
+                seen[var.variable] = f"{section}.{name}"
     for name in (*ROLE_INPUTS[role], *ROLE_EPISODE_PARAMETERS[role]):
         section = "inputs" if name in ROLE_INPUTS[role] else "episode_parameters"
         if name not in getattr(spec, section) and name not in OPTIONAL_EPISODE_PARAMETERS:

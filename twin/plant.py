@@ -367,8 +367,9 @@ class FmuPlant:
                         f"variable {m.variable!r} x scale {m.scale:g}")
                 raise FMUError(f"{self.bolt.source}: outputs.{name} ({read}) reads {got:.6g} "
                                f"right after the bolt was set to {param} = {want:.6g}: "
-                               "expected the pose it was set to (a wrong output variable or "
-                               "scale in the mapping?)")
+                               "expected the pose it was set to (a wrong variable or scale of "
+                               f"outputs.{name} or episode_parameters.{param} in the "
+                               "mapping?)")
 
     def step_controlled(self, measured_pose: tuple[float, float, float, float]
                         ) -> PlantOutputs:

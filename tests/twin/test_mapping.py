@@ -199,3 +199,13 @@ def test_fmu_dir_stands_for_the_built_fmus_in_a_scenarios_plant_field_too(
     written the same way named a path with the placeholder in it as not found."""
     binding = resolve_binding("servo", "{fmu_dir}/VendorServo.fmu", fmu_dir, tmp_path)
     assert binding.fmu_path == fmu_dir / "VendorServo.fmu"
+
+
+def test_two_role_variables_mapped_to_one_fmu_variable_is_an_error(tmp_path: Path) -> None:
+    """Two initial-pose parameters written to one FMU variable: the second overwrote the
+    first without a word; two outputs read from one: one stood for the other."""
+    path = write(tmp_path, GOOD.replace("variable: y_mm", "variable: x_mm"))
+    with pytest.raises(MappingError, match=r"m\.yaml: outputs\.y_mm = 'x_mm': FMU variable "
+                                           r"also mapped to outputs\.x_mm; expected a variable "
+                                           r"of its own for each"):
+        load_mapping(path)

@@ -199,8 +199,10 @@ def test_a_bolt_mapping_that_misreads_the_pose_is_an_error(
     scale or variable passed every check, and the demo reported a tilted bolt corrected."""
     mapping = bolt_identity(tmp_path, fmu_dir)
     name = output.split(":")[0]
-    mapping.write_text(mapping.read_text().replace(f"  {name}: {{variable: {name}}}",
-                                                   f"  {output}"))
+    text = mapping.read_text().replace(f"  {name}: {{variable: {name}}}", f"  {output}")
+    if "wall_force_n}" in output:  # the optional output it took, unmapped (one each)
+        text = text.replace("  wall_force_n: {variable: wall_force_n}\n", "")
+    mapping.write_text(text)
     path = scenario_with(tmp_path, ROOT / "scenarios" / "default.yaml",
                          **{"bolt_fmu: default": f"bolt_fmu: {mapping}"})
     assert cli(["check-scenario", str(path)]) == 2
