@@ -622,7 +622,9 @@ def _loop(run: _Run, ppo: PPO, envs: ReplayRecorder, eval_env: gym.Env[Any, Any]
     wall0 = time.perf_counter() - run.timing["wall_s"]
     planned = math.ceil(total / cfg.batch_size) * cfg.batch_size  # whole rollouts
     if log is not None:
-        log(f"{run.algo.name}: resuming {run.run_dir} at step {ppo.global_step} of {planned}"
+        log(f"{run.algo.name}: {run.run_dir} has finished its {planned} env steps: nothing "
+            "to train" if ppo.global_step >= total else
+            f"{run.algo.name}: resuming {run.run_dir} at step {ppo.global_step} of {planned}"
             if ppo.global_step else
             f"{run.algo.name}: training {planned} env steps in {run.run_dir}")
     bar = tqdm(total=planned, initial=ppo.global_step, unit="step", disable=not progress,
@@ -647,6 +649,10 @@ def _loop(run: _Run, ppo: PPO, envs: ReplayRecorder, eval_env: gym.Env[Any, Any]
             run.timing["wall_s"] = time.perf_counter() - wall0
             if "eval/success_rate" in row:
                 _log_eval(log, run, step, planned)
+            elif log is not None and _eval_due(step, step - cfg.batch_size,
+                                               run.settings["eval_every"], total):
+                log(f"  step {step} of {planned}, {step / run.timing['wall_s']:.0f} env steps/s"
+                    " (no evaluations: --eval-episodes 0)")
             row = {"global_step": float(step), "wall_s": run.timing["wall_s"], **row}
             run.metrics.append(row)
             write_metrics_csv(run.run_dir / "metrics.csv", run.metrics)

@@ -286,6 +286,11 @@ def test_resume_gives_the_uninterrupted_result_on_the_tiny_env(
                 for line in log[1:]] == steps
     assert [int(e["global_step"]) for e in resumed.evals] == [0, 256, 512, 640]
     assert "kept as best.pt" in logs[0][1]  # the first evaluation is the best so far
+    again: list[str] = []
+    train(SCENARIO, "mappo_paper", TINY_STEPS, run_dir=run_dir, resume=True, log=again.append,
+          **TINY_RUN)
+    assert again == [f"mappo_paper: {run_dir} has finished its 640 env steps: nothing to "
+                     "train"]
     _same_parameters(tiny_run.run_dir, run_dir)
     assert _strip(resumed.metrics) == _strip(tiny_run.metrics)
     assert _strip(read_metrics_csv(run_dir / "metrics.csv")) == _strip(tiny_run.metrics)
@@ -295,8 +300,12 @@ def test_resume_gives_the_uninterrupted_result_on_the_tiny_env(
 def test_a_finished_run_resumed_keeps_its_model_byte_for_byte(tmp_path: Path) -> None:
     """A second ``make run`` resumes the finished run; its model.pt (whose digest names the
     policy of a resumable evaluation) must not change, nor depend on the file's name."""
-    run_dir = tmp_path / "run"
-    train(SCENARIO, "ppo", 256, run_dir=run_dir, **{**TINY_RUN, "eval_episodes": 0})
+    run_dir, lines = tmp_path / "run", []
+    train(SCENARIO, "ppo", 256, run_dir=run_dir, log=lines.append,
+          **{**TINY_RUN, "eval_episodes": 0})
+    assert lines[0] == f"ppo: training 256 env steps in {run_dir}"  # and, without evaluations,
+    assert re.fullmatch(r"  step 256 of 256, \d+ env steps/s \(no evaluations: "  # progress
+                        r"--eval-episodes 0\)", lines[1]) and len(lines) == 2
     first = (run_dir / "model.pt").read_bytes()
     again = train(SCENARIO, "ppo", 256, run_dir=run_dir, resume=True,
                   **{**TINY_RUN, "eval_episodes": 0})
