@@ -515,9 +515,11 @@ def check_out_dir(out: Path, manifest: dict[str, Any]) -> None:
                             "can write") from None
 
 
-def _discard_unused_out(out: Path, existed: bool, had_manifest: bool) -> None:
+def _discard_unused_out(out: Path, existed: bool, had_manifest: bool,
+                        created: Path | None = None) -> None:
     """After a failed evaluation that finished no task: remove what it created (the
-    manifest, an empty ``parts/``, the folder itself), so no half evaluation is left."""
+    manifest, an empty ``parts/``, the folder itself and the parents it made, up to
+    ``created``), so no half evaluation is left."""
     parts = out / PARTS
     try:
         if parts.is_dir() and any(parts.iterdir()):
@@ -528,6 +530,12 @@ def _discard_unused_out(out: Path, existed: bool, had_manifest: bool) -> None:
             (out / MANIFEST).unlink(missing_ok=True)
         if not existed and out.is_dir() and not any(out.iterdir()):
             out.rmdir()
+            for parent in out.parents if created not in (None, out) else ():
+                if any(parent.iterdir()):
+                    break
+                parent.rmdir()
+                if parent == created:
+                    break
     except OSError:  # cleaning up must not hide the error that got us here
         pass
 
@@ -726,7 +734,9 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
                      args.plant, args.chunk, acceptances)
     backend: Backend | None = None
     run: EvalRun | None = None
-    existed, had_manifest = cfg.out.exists(), (cfg.out / MANIFEST).exists()
+    missing = [p for p in (cfg.out, *cfg.out.parents) if not p.exists()]
+    existed, had_manifest = not missing, (cfg.out / MANIFEST).exists()
+    created = missing[-1] if missing else None  # the outermost folder this run makes
     try:
         plan = plan_evaluation(cfg)  # user errors before any worker or Ray starts
         backend = make_backend(args.workers, args.ray) if plan.todo else InlineBackend()
@@ -747,7 +757,7 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
         if backend is not None:
             backend.close()
         if run is None:  # failed: leave no evaluation.json or parts/ without a finished task
-            _discard_unused_out(cfg.out, existed, had_manifest)
+            _discard_unused_out(cfg.out, existed, had_manifest, created)
     print(summary_table(run.results))
     print(f"played {run.episodes_played} episodes in {len(run.played)} tasks "
           f"({backend.name}); reused {len(run.reused)} finished tasks; wrote "

@@ -135,6 +135,10 @@ def test_a_failed_evaluation_leaves_no_manifest_or_empty_parts(
     with pytest.raises(RuntimeError, match="the plant broke"):
         cli.main(_evaluate_args(out))
     assert not out.exists()
+    (tmp_path / "keep").mkdir()
+    with pytest.raises(RuntimeError, match="the plant broke"):  # nor the parents it made
+        cli.main(_evaluate_args(tmp_path / "keep" / "a" / "b" / "out"))
+    assert list((tmp_path / "keep").iterdir()) == []
     monkeypatch.undo()
     assert cli.main(_evaluate_args(out)) == 0  # a finished evaluation...
     manifest = (out / MANIFEST).read_text()
