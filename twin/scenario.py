@@ -699,6 +699,11 @@ class Scenario(_Section):
                          f"deg) is as large as the joint's play ({clearance:.3g} mm, "
                          f"{geo.max_tilt_deg:.3g} deg): the station could not tell where the "
                          "bolt is (um or mdeg written as mm or deg?)")
+        if abs(sn.vision_bias_mm) >= clearance or abs(sn.vision_bias_deg) >= geo.max_tilt_deg:
+            found.append(f"the vision bias ({sn.vision_bias_mm:g} mm, {sn.vision_bias_deg:g} "
+                         f"deg) is as large as the joint's play ({clearance:.3g} mm, "
+                         f"{geo.max_tilt_deg:.3g} deg): the station would centre the bolt "
+                         "against the wall (um or mdeg written as mm or deg?)")
         if geo.max_tilt_deg > MAX_PLAUSIBLE_TILT_DEG:
             found.append(f"the max tilt is {geo.max_tilt_deg:.3g} deg: a "
                          f"{geo.plate_thickness_mm:g} mm plate hardly guides the shank (m "

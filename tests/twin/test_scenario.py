@@ -470,6 +470,8 @@ def test_a_default_the_joint_cannot_take_is_called_a_default(tmp_path: Path) -> 
 
 
 @pytest.mark.parametrize(("section", "fields", "warning"), [
+    ("sensing", {"vision_bias_mm": 5.0}, r"the vision bias \(5 mm, 0 deg\) is as large as "
+                                         r"the joint's play"),
     ("joint", {"plate_thickness_mm": 0.012}, r"the max tilt is 89\.5 deg: a 0\.012 mm plate "
                                              r"hardly guides the shank"),
     ("sensing", {"vision_noise_mm": 100.0}, r"the vision noise \(100 mm, 0\.05 deg\) is as large "
