@@ -521,10 +521,15 @@ class CoSimFMU:
         kwargs = dict(guid=self.model_description.guid, unzipDirectory=str(self.unzip_dir),
                       modelIdentifier=self.model_identifier, instanceName=self.instance_name)
         v2 = self.fmi_version == "2.0"
-        short = elf_cut_short(self.unzip_dir / _binary_member(self.fmi_version,
-                                                              self.model_identifier))
-        if short:
-            raise FMUFileError(self.path, f"cannot load the binary ({short})")
+        # the platform binary and any library it loads from its resources (the bolt FMU's
+        # compiled contact law): one cut short would end the process with SIGBUS
+        for library in [self.unzip_dir / _binary_member(self.fmi_version,
+                                                        self.model_identifier),
+                        *sorted((self.unzip_dir / "resources").rglob("*.so"))]:
+            short = elf_cut_short(library)
+            if short:
+                where = library.relative_to(self.unzip_dir).parent.as_posix()
+                raise FMUFileError(self.path, f"cannot load the binary ({where}/{short})")
         cwd = os.getcwd()
         try:
             slave = FMU2Slave(**kwargs) if v2 else FMU3Slave(**kwargs)

@@ -103,9 +103,31 @@ def test_a_binary_cut_short_is_an_error_not_a_crash(servo_fmu_path: Path, tmp_pa
             dst.writestr(item, data)
     fmu = CoSimFMU(path)
     try:
-        with pytest.raises(FMUFileError, match=r"short\.fmu: cannot load the binary \(ServoXY"
-                                               r"\.so is cut short: its ELF headers reach "
-                                               r"byte \d+, the file has \d+ \(a damaged"):
+        with pytest.raises(FMUFileError, match=r"short\.fmu: cannot load the binary \("
+                                               r"binaries/linux64/ServoXY\.so is cut short: "
+                                               r"its ELF headers reach byte \d+, the file has "
+                                               r"\d+ \(a damaged"):
+            fmu.instantiate()
+    finally:
+        fmu.close()
+
+
+def test_a_library_in_the_resources_cut_short_is_an_error_not_a_crash(
+        fmu_dir: Path, tmp_path: Path) -> None:
+    """The bolt FMU loads its compiled contact law from its resources: cut short, it killed
+    the training workers with SIGBUS (and train ended in a raw EOFError)."""
+    path = tmp_path / "short.fmu"
+    with zipfile.ZipFile(fmu_dir / "BoltExudyn.fmu") as src, \
+            zipfile.ZipFile(path, "w") as dst:
+        for item in src.infolist():
+            data = src.read(item)
+            if item.filename.startswith("resources/") and item.filename.endswith(".so"):
+                data = data[:5000]
+            dst.writestr(item, data)
+    fmu = CoSimFMU(path)
+    try:
+        with pytest.raises(FMUFileError, match=r"cannot load the binary \(resources/twin/"
+                                               r"bolt_contact\.so is cut short"):
             fmu.instantiate()
     finally:
         fmu.close()
