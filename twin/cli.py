@@ -28,6 +28,7 @@ import numpy as np
 
 from twin.bolt_model import BoltModelError
 from twin.fmu import FMUError
+from twin.mapping import Binding
 from twin.scenario import (
     ALLOW_OUTSIDE_TABLES_ENV,
     Scenario,
@@ -67,7 +68,8 @@ def cmd_demo(args: argparse.Namespace) -> int:
         check_in_process(scenario, str(args.scenario))
     env = BoltPostureEnv(scenario, action_type="tree", plant=args.plant)
     controller = geometric_action if args.policy == "geometric" else rule_action
-    print(scenario.summary())
+    print("\n".join([scenario.summary(),
+                     *(plant_warnings(servo, bolt) if args.plant == "fmu" else [])]))
     print(f"plant: {args.plant} ({what}), policy: {args.policy}, acceptance: "
           f"{scenario.episode.acceptance}")
     successes = 0
@@ -106,16 +108,17 @@ def cmd_check_scenario(args: argparse.Namespace) -> int:
 
     status = 0
     for path in args.files:
+        notes: list[str] = []
         try:
             scenario = load_scenario(path)
             if not args.no_plant_check:
-                check_plant(scenario, str(path))
+                notes = plant_warnings(*check_plant(scenario, str(path)))
                 _first_reset(scenario)
         except ScenarioError as err:
             print(f"error: {err}", file=sys.stderr)
             status = 2
             continue
-        print(scenario.summary())
+        print("\n".join([scenario.summary(), *notes]))
         rng = np.random.default_rng(0)
         poses = np.array([scenario.sample_initial_pose(rng) for _ in range(200)])
         lo, hi = poses.min(axis=0), poses.max(axis=0)
@@ -123,6 +126,16 @@ def cmd_check_scenario(args: argparse.Namespace) -> int:
               f"[{lo[1]:+.2f}, {hi[1]:+.2f}] deg; offset x [{lo[2]:+.3f}, {hi[2]:+.3f}] mm, "
               f"y [{lo[3]:+.3f}, {hi[3]:+.3f}] mm\n")
     return status
+
+
+def plant_warnings(servo: Binding, bolt: Binding) -> list[str]:
+    """Summary lines for what a plant's mapping leaves the twin unable to tell: a bolt
+    mapping without ``wall_force_n`` reads the wall force as 0, so no episode can end as a
+    jam (the same FMU mapped in full jammed where this one pushes on)."""
+    if "wall_force_n" in bolt.outputs:
+        return []
+    return [f"  warning: {bolt.source}: no outputs.wall_force_n: the wall force reads 0, so "
+            "no episode can end as a jam (map the FMU's wall contact force to detect jams)"]
 
 
 def _first_reset(scenario: Scenario) -> None:

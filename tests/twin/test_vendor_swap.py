@@ -237,6 +237,22 @@ def test_a_misread_axis_that_starts_at_zero_ends_the_episode_as_a_plant_error(
                     r"mapping\?", info["error"]), info["error"]
 
 
+def test_a_bolt_mapping_without_the_wall_force_is_warned_about(
+        tmp_path: Path, fmu_dir: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """wall_force_n is optional, but without it the wall force reads 0 and no episode can
+    end as a jam: the same FMU jammed under the full mapping and pushed on under this one."""
+    mapping = bolt_identity(tmp_path, fmu_dir)
+    full = scenario_with(tmp_path, ROOT / "scenarios" / "default.yaml",
+                         **{"bolt_fmu: default": f"bolt_fmu: {mapping}"})
+    assert cli(["check-scenario", str(full)]) == 0
+    assert "warning" not in capsys.readouterr().out
+    mapping.write_text(mapping.read_text().replace("  wall_force_n: {variable: wall_force_n}\n",
+                                                   ""))
+    assert cli(["check-scenario", str(full)]) == 0
+    assert (f"  warning: {mapping}: no outputs.wall_force_n: the wall force reads 0, so no "
+            "episode can end as a jam") in capsys.readouterr().out
+
+
 def test_a_bolt_that_settles_a_little_as_it_initialises_is_accepted(
         tmp_path: Path, fmu_dir: Path) -> None:
     """Within 1 % (and 0.01 deg or mm) of the pose it was set to: a vendor model may settle
