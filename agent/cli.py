@@ -258,16 +258,37 @@ def _add_agent_commands(sub: Any) -> None:
 def main(argv: Sequence[str] | None = None) -> int:
     """``bolttwin``: the twin's one ``main`` with the full parser. A Ctrl-C while the
     modules load (a second or two) ends it as one during a command does."""
+    caught: list[int] = []  # a Ctrl-C seen here, whatever an import turned it into
+
+    def on_interrupt(signum: int, frame: object) -> None:
+        caught.append(signum)
+        raise KeyboardInterrupt
+
+    previous = _on_sigint(on_interrupt)
     try:
         from twin.cli import main as run
 
         parser = build_parser()
     except (KeyboardInterrupt, ImportError) as err:
-        if not _interrupted(err):  # a real ImportError: a broken install, said as it is
+        if not (caught or _interrupted(err)):  # a real ImportError: a broken install
             raise
         print("\ninterrupted", file=sys.stderr)
         return 130
+    finally:
+        _on_sigint(previous)
     return run(argv, parser)
+
+
+def _on_sigint(handler: Any) -> Any:
+    """Install ``handler`` for SIGINT (on the main thread; elsewhere nothing) and return the
+    one it replaced. NumPy's C import code turns a KeyboardInterrupt into a plain
+    ImportError about a bad install, so the handler also records the interrupt."""
+    import signal
+    import threading
+
+    if handler is None or threading.current_thread() is not threading.main_thread():
+        return None
+    return signal.signal(signal.SIGINT, handler)
 
 
 def _interrupted(err: BaseException | None) -> bool:

@@ -574,6 +574,22 @@ def test_cli_ctrl_c_while_the_modules_load_is_one_line(
     assert cli.main(["demo"]) == 130
     assert capsys.readouterr().err == "\ninterrupted\n"
 
+    def numpy_in_c() -> None:  # NumPy's C import code: an ImportError, the interrupt gone
+        import os
+        import signal
+        import time
+
+        try:
+            os.kill(os.getpid(), signal.SIGINT)
+            time.sleep(5)
+        except KeyboardInterrupt:
+            pass
+        raise ImportError("numpy: the C extensions failed to import")
+
+    monkeypatch.setattr(cli, "build_parser", numpy_in_c)
+    assert cli.main(["demo"]) == 130
+    assert capsys.readouterr().err == "\ninterrupted\n"
+
     def broken() -> None:  # a real ImportError stays one
         raise ImportError("no module named exudyn")
 
