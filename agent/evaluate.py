@@ -75,7 +75,12 @@ from agent.policies import (
     run_spec,
     trained_name,
 )
-from agent.runfiles import atomic_write
+from agent.runfiles import (
+    atomic_write,
+    outermost_missing,
+    read_json_object,
+    remove_made_parents,
+)
 from twin.geometry import POSE_FIELDS
 from twin.ray_vector import RayConnectError, connect_ray, disconnect_ray, import_ray
 from twin.scenario import Scenario, ScenarioError, load_scenario
@@ -530,12 +535,7 @@ def _discard_unused_out(out: Path, existed: bool, had_manifest: bool,
             (out / MANIFEST).unlink(missing_ok=True)
         if not existed and out.is_dir() and not any(out.iterdir()):
             out.rmdir()
-            for parent in out.parents if created not in (None, out) else ():
-                if any(parent.iterdir()):
-                    break
-                parent.rmdir()
-                if parent == created:
-                    break
+            remove_made_parents(out, created)
     except OSError:  # cleaning up must not hide the error that got us here
         pass
 
@@ -734,9 +734,8 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
                      args.plant, args.chunk, acceptances)
     backend: Backend | None = None
     run: EvalRun | None = None
-    missing = [p for p in (cfg.out, *cfg.out.parents) if not p.exists()]
-    existed, had_manifest = not missing, (cfg.out / MANIFEST).exists()
-    created = missing[-1] if missing else None  # the outermost folder this run makes
+    created = outermost_missing(cfg.out)  # the outermost folder this run makes
+    existed, had_manifest = created is None, (cfg.out / MANIFEST).exists()
     try:
         plan = plan_evaluation(cfg)  # user errors before any worker or Ray starts
         backend = make_backend(args.workers, args.ray) if plan.todo else InlineBackend()
@@ -773,7 +772,7 @@ def _others_note(out: Path, tasks: Sequence[EvalTask]) -> str:
     evaluate into it played and this one did not ask for: the result files hold this
     command's only (a user who added a policy to the folder lost the others from the
     tables without a word)."""
-    manifest = _read_manifest(out)
+    manifest = read_json_object(out / MANIFEST)
     asked = {"policies": {t.policy_key for t in tasks},
              "scenarios": {t.scenario_key for t in tasks}}
     others = {section: [_shown(section, key, entry)
@@ -793,14 +792,6 @@ def _shown(section: str, key: str, entry: Any) -> str:
     if section == "scenarios" and isinstance(entry, dict) and entry.get("file"):
         return Path(str(entry["file"])).name
     return key
-
-
-def _read_manifest(out: Path) -> dict[str, Any]:
-    try:
-        data = json.loads((out / MANIFEST).read_text(encoding="utf-8"))
-    except (OSError, ValueError):
-        return {}
-    return data if isinstance(data, dict) else {}
 
 
 def main(argv: Sequence[str] | None = None) -> int:

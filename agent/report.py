@@ -33,7 +33,6 @@ import argparse
 import base64
 import html
 import io
-import json
 import math
 import sys
 from collections.abc import Callable, Sequence
@@ -44,7 +43,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 import pandas as pd
 
-from agent.runfiles import write_bytes, write_text
+from agent.runfiles import read_json_object, write_bytes, write_text
 
 if TYPE_CHECKING:  # matplotlib is imported when plotting: `bolttwin --help` stays quick
     from matplotlib.axes import Axes
@@ -203,7 +202,7 @@ def load_report_data(dirs: Sequence[Path]) -> ReportData:
                                  else "has no episodes")
                               + "; expected the results of bolttwin evaluate")
     labels = _labels(results, [Path(d) for d in dirs])
-    manifests = [_manifest(Path(d)) for d in dirs]
+    manifests = [read_json_object(Path(d) / "evaluation.json") for d in dirs]
     scenario_names = _scenario_names(results, manifests, [Path(d) for d in dirs])
     modes = {m for f in results for m in (f["acceptance"].unique() if "acceptance" in f
                                            else ["true_state"])}
@@ -249,14 +248,6 @@ def _scenario_names(frames: Sequence[pd.DataFrame], manifests: Sequence[dict[str
             kinds.setdefault(name, set()).add(v)
     return [{name: name if len(kinds[name]) == 1 else f"{name} [{tag}]" for name in version}
             for version, tag in zip(versions, _folder_tags(dirs), strict=True)]
-
-
-def _manifest(folder: Path) -> dict[str, Any]:
-    try:
-        data = json.loads((folder / "evaluation.json").read_text(encoding="utf-8"))
-    except (OSError, ValueError):
-        return {}
-    return data if isinstance(data, dict) else {}
 
 
 # --------------------------------------------------------------------------- plots

@@ -10,6 +10,7 @@ from __future__ import annotations
 import contextlib
 import csv
 import io
+import json
 import os
 import subprocess
 from collections.abc import Callable, Iterator, Sequence
@@ -63,6 +64,37 @@ def write_bytes(path: Path, data: bytes) -> None:
 def write_text(path: Path, text: str) -> None:
     """``atomic_write`` of UTF-8 text."""
     write_bytes(path, text.encode("utf-8"))
+
+
+def read_json_object(path: Path) -> dict[str, Any]:
+    """The JSON object in ``path``, or {} where there is none (missing, unreadable, not
+    an object): for records that only add detail, such as an evaluation's manifest."""
+    try:
+        data = json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        return {}
+    return data if isinstance(data, dict) else {}
+
+
+def outermost_missing(folder: Path) -> Path | None:
+    """The outermost of ``folder`` and its parents that does not exist yet (what a
+    ``mkdir(parents=True)`` will create), or None if ``folder`` exists."""
+    missing = [p for p in (folder, *folder.parents) if not p.exists()]
+    return missing[-1] if missing else None
+
+
+def remove_made_parents(folder: Path, created: Path | None) -> None:
+    """After ``folder`` itself was removed: remove its parents up to ``created`` (the
+    outermost one a run made, ``outermost_missing``) while they are empty."""
+    if created is None or created == folder:
+        return
+    for parent in folder.parents:
+        try:
+            parent.rmdir()  # only an empty one
+        except OSError:
+            return
+        if parent == created:
+            return
 
 
 def git_revision() -> str:

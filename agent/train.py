@@ -56,7 +56,14 @@ from agent.mappo import PAPER_PRIOR_SIZES, AlgoConfig, get_algorithm, make_agent
 from agent.ppo import PPO
 from agent.prior import PriorReport, load_prior, save_prior
 from agent.replay import ReplayRecorder, episode_seed
-from agent.runfiles import git_revision, save_torch, write_metrics_csv, write_text
+from agent.runfiles import (
+    git_revision,
+    outermost_missing,
+    remove_made_parents,
+    save_torch,
+    write_metrics_csv,
+    write_text,
+)
 from agent.trained import BEST_MODEL, save_model
 from twin.env import PlantKind
 from twin.ray_vector import RayVectorEnv, check_ray_address, connect_ray, disconnect_ray
@@ -520,8 +527,7 @@ def _prepare_run_dir(run: _Run, resume: bool) -> dict[str, Any] | None:
     if run.checkpoint.exists():
         raise ValueError(f"run dir {str(run.run_dir)!r} already holds checkpoint.pt: pass "
                          "--resume to continue it, or choose another run folder")
-    missing = [p for p in (run.run_dir, *run.run_dir.parents) if not p.exists()]
-    run.created = missing[-1] if missing else None
+    run.created = outermost_missing(run.run_dir)
     try:
         run.run_dir.mkdir(parents=True, exist_ok=True)
     except OSError as exc:  # a parent that is a file, no rights
@@ -537,12 +543,7 @@ def _discard_unused_run_dir(run: _Run) -> None:
     if run.checkpoint.exists():
         return
     shutil.rmtree(run.run_dir, ignore_errors=True)
-    if run.created is not None and run.created != run.run_dir:  # and the parents it made
-        for parent in run.run_dir.parents:
-            with contextlib.suppress(OSError):  # not empty (any more): kept
-                parent.rmdir()
-            if parent == run.created:
-                break
+    remove_made_parents(run.run_dir, run.created)
 
 
 def _repair_config(run: _Run, scenario_paths: Sequence[Path], prior: PriorReport | None

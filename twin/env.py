@@ -159,6 +159,12 @@ IMPOSSIBLE_WALL_MM = 0.1
 RESET_OPTIONS = frozenset({"scenario", "pose"})
 
 
+def _pose_text(pose: BoltPose) -> str:
+    """A pose for a message: ``theta_xz_deg 1.113, ...`` (four significant digits)."""
+    return ", ".join(f"{name} {value:.4g}" for name, value in zip(pose._fields, pose,
+                                                                  strict=True))
+
+
 def _pose_option(value: Any) -> BoltPose:
     """``options["pose"]`` as a pose: four finite numbers (deg, deg, mm, mm)."""
     numbers: list[float] = []
@@ -268,24 +274,21 @@ class BoltPostureEnv(gym.Env[np.ndarray, Any]):
         """Why the plant's reported pose cannot be (the shank through the hole wall by
         more than ``IMPOSSIBLE_WALL_MM`` plus a quarter of the clearance; a mapping's output
         scale or variable gone wrong on an axis that starts at 0, which the reset's check
-        cannot see), or "" (the twin's own episodes stay within 0.021 mm)."""
+        cannot see), or "" (the twin's own episodes stay within 0.024 mm)."""
         g = self.geometry
         excess = max(g.edge_offsets_mm(*pose, BEARING_GAP_MM)) - g.radial_clearance_mm
         allowed = IMPOSSIBLE_WALL_MM + 0.25 * g.radial_clearance_mm
         if excess <= allowed:
             return ""
         source = getattr(getattr(self.plant, "bolt", None), "source", "the bolt model")
-        shown = ", ".join(f"{name} {value:.4g}" for name, value in zip(pose._fields, pose,
-                                                                        strict=True))
-        return (f"{source}: the plant reports a pose the joint cannot hold ({shown}: the "
-                f"shank {excess:.3g} mm through the hole wall, more than {allowed:.3g}): a "
-                "wrong output scale or variable in the mapping?")
+        return (f"{source}: the plant reports a pose the joint cannot hold "
+                f"({_pose_text(pose)}: the shank {excess:.3g} mm through the hole wall, "
+                f"more than {allowed:.3g}): a wrong output scale or variable in the mapping?")
 
     def _not_initialised(self, err: Exception, pose: BoltPose) -> ScenarioError:
         """The error for a plant that does not initialise at ``pose``: in the controller's
         file's name where the controller FMU failed, else in the scenario's."""
-        at = ", ".join(f"{name} {value:.4g}" for name, value in zip(pose._fields, pose,
-                                                                     strict=True))
+        at = _pose_text(pose)
         failed = {getattr(err, "component", None), getattr(err, "fmu", None)}
         where = (f"{self.controller}: the controller does not initialise in "
                  f"{self.scenario.source_name}"
