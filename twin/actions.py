@@ -87,7 +87,7 @@ def _vector(action: Any, size: int, what: str) -> np.ndarray:
     a = raw.astype(float).reshape(-1) if raw.dtype.kind in "iuf" else np.empty(0)
     if a.size != size:
         raise ValueError(f"{what} action {action!r}: expected {size} numbers")
-    if not np.isfinite(a).all():  # NaN would reach the servo as a setpoint, a "plant error"
+    if not all(map(math.isfinite, a.tolist())):  # NaN would reach the servo as a setpoint
         raise ValueError(f"{what} action {action!r}: not finite; expected {size} numbers "
                          "(a policy that diverged?)")
     return np.clip(a, -1.0, 1.0)
