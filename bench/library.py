@@ -5,6 +5,7 @@ controllers on the same episodes.
     .venv/bin/python bench/library.py [--steps 300000] [--seed 0] [--envs 8]
                                       [--episodes 200] [--plant fmu]
                                       [--weight-moment as_placed|every_pose]
+                                      [--plan-within-travel]
 
 Training: ``bolttwin train --scenario 'scenarios/*.yaml' --algo mappo`` (each episode
 draws one of the shipped scenarios), resumed from its checkpoint if interrupted, in
@@ -27,7 +28,9 @@ A seed other than 0 writes ``bench/results/library_s<seed>.json`` by default.
 ``--weight-moment MODE`` trains and judges on copies of every scenario with
 ``station.weight_moment: MODE`` (in ``build/library-MODE/``, named as the originals in the
 JSON), in run folders and a default ``--out`` (``bench/results/library_MODE[_s<seed>].json``)
-of their own.
+of their own. ``--plan-within-travel`` does the same with ``episode.plan_within_travel:
+true`` (alone or beside ``--weight-moment``: ``build/library-every_pose-planned/``,
+``library_every_pose_planned[_s<seed>].json``).
 """
 
 from __future__ import annotations
@@ -46,6 +49,7 @@ from agent.runfiles import write_text
 ROOT = Path(__file__).resolve().parents[1]
 OUT = ROOT / "bench" / "results" / "library.json"
 RUNS = ROOT / "runs" / "bench-library"
+BUILD = ROOT / "build"  # the scenario copies of --weight-moment / --plan-within-travel
 LIBRARY = sorted(glob.glob(str(ROOT / "scenarios" / "*.yaml")))
 HELDOUT = sorted(glob.glob(str(ROOT / "scenarios" / "heldout" / "*.yaml")))
 POLICIES = ("mappo_library", "rule", "geometric")
@@ -108,17 +112,31 @@ def _seed_suffix(seed: int) -> str:
     return f"_s{seed}" if seed else ""
 
 
-def copies_of(mode: str) -> tuple[list[str], list[str]]:
-    """Copies of the library and the held-out joints with ``station.weight_moment: mode``,
-    in ``build/library-MODE/`` (named ``NAME-weight_moment-MODE``)."""
-    from station import station_copy  # bench/station.py: this script's folder is on the path
+def switched_fields(weight_moment: str | None, planned: bool) -> dict[str, Any]:
+    """The scenario fields the switches set (none: the files as shipped)."""
+    return {**({"station.weight_moment": weight_moment} if weight_moment else {}),
+            **({"episode.plan_within_travel": True} if planned else {})}
 
-    folder = ROOT / "build" / f"library-{mode}"
-    copy = [str(station_copy(Path(f), "station.weight_moment", mode, folder))
+
+def switches_tag(weight_moment: str | None, planned: bool) -> str:
+    """``every_pose``, ``planned``, ``every_pose-planned`` or "" (run folders, copies, --out)."""
+    return "-".join([*([weight_moment] if weight_moment else []),
+                     *(["planned"] if planned else [])])
+
+
+def copies_of(fields: dict[str, Any], tag: str) -> tuple[list[str], list[str], str]:
+    """Copies of the library and the held-out joints with ``fields`` set, in
+    ``build/library-TAG/``, and the suffix ``station_copy`` adds to their names."""
+    from station import station_copy, value_tags  # bench/station.py: on the path
+
+    folder = BUILD / f"library-{tag}"
+    (field, value), *rest = fields.items()
+    copy = [str(station_copy(Path(f), field, value, folder, fixed=dict(rest)))
             for f in (*LIBRARY, *HELDOUT)]
     # the copies' pose tables stay where the originals are (by absolute path)
     os.environ["BOLTTWIN_ALLOW_OUTSIDE_TABLES"] = "1"
-    return copy[:len(LIBRARY)], copy[len(LIBRARY):]
+    suffix = "-" + value_tags(field, value, dict(rest))
+    return copy[:len(LIBRARY)], copy[len(LIBRARY):], suffix
 
 
 def main() -> None:
@@ -133,13 +151,18 @@ def main() -> None:
     parser.add_argument("--no-progress", action="store_true")
     parser.add_argument("--weight-moment", choices=["as_placed", "every_pose"], default=None,
                         help="station.weight_moment of every scenario (default: the files')")
+    parser.add_argument("--plan-within-travel", action="store_true",
+                        help="episode.plan_within_travel: true in every scenario")
     parser.add_argument("--out", type=Path, default=None)
     args = parser.parse_args()
-    mode = args.weight_moment
-    args.library, args.heldout = copies_of(mode) if mode else (LIBRARY, HELDOUT)
-    args.tag, args.suffix = (f"-{mode}", f"-weight_moment-{mode}") if mode else ("", "")
+    fields = switched_fields(args.weight_moment, args.plan_within_travel)
+    switches = switches_tag(args.weight_moment, args.plan_within_travel)
+    args.library, args.heldout, args.suffix = (copies_of(fields, switches) if fields
+                                                else (LIBRARY, HELDOUT, ""))
+    args.tag = f"-{switches}" if switches else ""
     args.out = args.out or OUT.with_name(
-        f"library{'_' + mode if mode else ''}{_seed_suffix(args.seed)}.json")
+        f"library{'_' + switches.replace('-', '_') if switches else ''}"
+        f"{_seed_suffix(args.seed)}.json")
     trained = train_library(args)
     tag = f"s{args.seed}-{args.steps // 1000}k-{args.episodes}ep{args.tag}"
     shipped = table(evaluate_on(args.library, trained["run_dir"], RUNS / f"eval-{tag}", args))
@@ -148,10 +171,12 @@ def main() -> None:
     result = {"scenarios": shipped, "heldout": heldout, "budget_steps": args.steps,
               "seeds": [args.seed], "episodes": args.episodes, "train": trained,
               "weight_moment": args.weight_moment,
+              "plan_within_travel": args.plan_within_travel,
               "command": f"python bench/library.py --steps {args.steps} --seed {args.seed} "
                          f"--envs {args.envs} --episodes {args.episodes} --plant {args.plant}"
                          + (f" --weight-moment {args.weight_moment}" if args.weight_moment
-                            else "")}
+                            else "")
+                         + (" --plan-within-travel" if args.plan_within_travel else "")}
     args.out.parent.mkdir(parents=True, exist_ok=True)
     write_text(args.out, json.dumps(result, indent=2) + "\n")
     _print("shipped scenarios (trained on): success, mean moves, jams", shipped)

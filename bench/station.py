@@ -71,6 +71,12 @@ def _tag(name: str, value: Any) -> str:
     return f"{name}-{re.sub(r'[^A-Za-z0-9_.+-]+', '_', str(value))}"
 
 
+def value_tags(field: str, value: Any, fixed: dict[str, Any] | None = None) -> str:
+    """What a copy's name and file name add: the fixed fields' tags, then the field's."""
+    return "-".join([*(_tag(k.split(".")[1], v) for k, v in (fixed or {}).items()),
+                     _tag(field.split(".")[1], value)])
+
+
 def _put(data: dict[str, Any], field: str, value: Any, source: Path, option: str) -> None:
     section, name = field.split(".")
     if not isinstance(data.get(section, {}), dict):
@@ -87,12 +93,10 @@ def station_copy(source: Path, field: str, value: Any, folder: Path,
     digest of its path, the fixed fields, the field, the value made safe for a file
     name)."""
     data = yaml.load(source.read_text(encoding="utf-8"), Loader=YamlLoader) or {}
-    tags = []
     for key, fixed_value in (fixed or {}).items():
         _put(data, key, fixed_value, source, "--set")
-        tags.append(_tag(key.split(".")[1], fixed_value))
     _put(data, field, value, source, "--field")
-    tag = "-".join([*tags, _tag(field.split(".")[1], value)])
+    tag = value_tags(field, value, fixed)
     data["name"] = f"{data.get('name', source.stem)}-{tag}"
     for sec, key in RELATIVE_PATHS:  # the copy lives elsewhere: its files by absolute path
         value_ = (data.get(sec) or {}).get(key) if isinstance(data.get(sec), dict) else None

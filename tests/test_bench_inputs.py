@@ -95,3 +95,32 @@ def test_speed_bench_errors(bench: str, args: list[str], message: str, tmp_path:
     proc = subprocess.run([sys.executable, str(REPO_DIR / "bench" / f"{bench}.py"), *args],
                           capture_output=True, text=True, timeout=120, cwd=REPO_DIR)
     assert proc.returncode == 2 and message in proc.stderr and "Traceback" not in proc.stderr
+
+
+@pytest.mark.parametrize(("weight_moment", "planned", "tag"), [
+    ("every_pose", False, "every_pose"), (None, True, "planned"),
+    ("every_pose", True, "every_pose-planned")])
+def test_library_switches_copy_every_scenario_with_the_fields_set(
+        weight_moment: str | None, planned: bool, tag: str, tmp_path: Path,
+        monkeypatch: pytest.MonkeyPatch) -> None:
+    import yaml
+
+    monkeypatch.syspath_prepend(str(REPO_DIR / "bench"))  # as when run as a script
+    library = _bench("library")
+    library.BUILD = tmp_path
+    monkeypatch.setenv("BOLTTWIN_ALLOW_OUTSIDE_TABLES", "0")  # copies_of sets it; undone after
+    fields = library.switched_fields(weight_moment, planned)
+    assert library.switches_tag(weight_moment, planned) == tag
+    shipped, heldout, suffix = library.copies_of(fields, tag)
+    assert len(shipped) == len(library.LIBRARY) and len(heldout) == len(library.HELDOUT)
+    for original, copy in zip([*library.LIBRARY, *library.HELDOUT], [*shipped, *heldout],
+                              strict=True):
+        source = yaml.safe_load(Path(original).read_text(encoding="utf-8"))
+        data = yaml.safe_load(Path(copy).read_text(encoding="utf-8"))
+        assert Path(copy).parent == tmp_path / f"library-{tag}"
+        # the JSON names a copy by its original's name: the suffix is what the copy added
+        assert data["name"] == source.get("name", Path(original).stem) + suffix
+        assert data.get("station", {}).get("weight_moment") == (
+            weight_moment or source.get("station", {}).get("weight_moment"))
+        assert data.get("episode", {}).get("plan_within_travel") == (
+            True if planned else source.get("episode", {}).get("plan_within_travel"))
