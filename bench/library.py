@@ -20,9 +20,12 @@ Writes ``bench/results/library.json``::
     {"scenarios": {NAME: {"mappo_library": {"success_rate", "mean_moves", "jam_rate",
                                             "travel_limited_rate", "episodes"},
                           "rule": {...}, "geometric": {...}}},
-     "heldout": {NAME: {...}}, "budget_steps", "seeds", "train": {...}, "command"}
+     "heldout": {NAME: {...}}, "budget_steps", "seeds", "episodes", "train": {...},
+     "weight_moment", "plan_within_travel", "command"}
 
-and prints the table.
+and prints the table. The run folder is named by the seed and budget (and the plant, the
+envs and the evaluations where they are not the defaults); a bad option or a run folder
+that holds another run is one error line (exit 2) before any training.
 
 A seed other than 0 writes ``bench/results/library_s<seed>.json`` by default.
 ``--weight-moment MODE`` trains and judges on copies of every scenario with
@@ -39,6 +42,8 @@ import argparse
 import glob
 import json
 import os
+import sys
+import tempfile
 from pathlib import Path
 from typing import Any
 
@@ -55,10 +60,27 @@ HELDOUT = sorted(glob.glob(str(ROOT / "scenarios" / "heldout" / "*.yaml")))
 POLICIES = ("mappo_library", "rule", "geometric")
 
 
+def _settings_tag(args: argparse.Namespace) -> str:
+    """Seed, budget (``100k``, or the exact steps where they are not whole thousands), and
+    plant, envs and evaluations where not the defaults: a run with other settings never
+    lands in (and fails to resume) another's folder."""
+    budget = f"{args.steps // 1000}k" if args.steps % 1000 == 0 else f"{args.steps}"
+    return (f"s{args.seed}-{budget}"
+            + ("" if args.plant == "fmu" else f"-{args.plant}")
+            + ("" if args.envs == 8 else f"-e{args.envs}")
+            + ("" if (args.eval_every, args.eval_episodes) == (50_000, 60)
+               else f"-ev{args.eval_every}x{args.eval_episodes}"))
+
+
+def run_name(args: argparse.Namespace) -> str:
+    """The run folder's name: ``mappo-``, the settings, the switches."""
+    return f"mappo-{_settings_tag(args)}{args.tag}"
+
+
 def train_library(args: argparse.Namespace) -> dict[str, Any]:
     from agent.train import train
 
-    run_dir = RUNS / f"mappo-s{args.seed}-{args.steps // 1000}k{args.tag}"
+    run_dir = RUNS / run_name(args)
     result = train(args.library, "mappo", args.steps, seed=args.seed, run_dir=run_dir,
                    num_envs=args.envs, plant=args.plant, eval_every=args.eval_every,
                    eval_episodes=args.eval_episodes, progress=not args.no_progress,
@@ -139,14 +161,43 @@ def copies_of(fields: dict[str, Any], tag: str) -> tuple[list[str], list[str], s
     return copy[:len(LIBRARY)], copy[len(LIBRARY):], suffix
 
 
-def main() -> None:
+def _at_least(low: int) -> Any:
+    def parse(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{text!r}: expected an integer >= {low}") from None
+        if value < low:
+            raise argparse.ArgumentTypeError(f"{value}: expected an integer >= {low}")
+        return value
+    return parse
+
+
+def _check_out(parser: argparse.ArgumentParser, out: Path) -> None:
+    """Refuse an --out that cannot be written before hours of training, not after."""
+    folder = out.parent
+    while not folder.exists() and folder != folder.parent:
+        folder = folder.parent
+    try:  # a real probe: os.access says yes to root everywhere, /proc included
+        if out.is_dir():
+            raise IsADirectoryError(out)
+        if out.exists():
+            out.open("a").close()
+        else:
+            tempfile.TemporaryFile(dir=folder).close()
+    except OSError:
+        parser.error(f"--out {out}: expected a writable JSON file path (a file in a folder "
+                     "that exists or can be made)")
+
+
+def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    parser.add_argument("--steps", type=int, default=300_000)
-    parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--envs", type=int, default=8)
-    parser.add_argument("--episodes", type=int, default=200)
-    parser.add_argument("--eval-every", type=int, default=50_000)
-    parser.add_argument("--eval-episodes", type=int, default=60)
+    parser.add_argument("--steps", type=_at_least(1), default=300_000)
+    parser.add_argument("--seed", type=_at_least(0), default=0)
+    parser.add_argument("--envs", type=_at_least(1), default=8)
+    parser.add_argument("--episodes", type=_at_least(1), default=200)
+    parser.add_argument("--eval-every", type=_at_least(1), default=50_000)
+    parser.add_argument("--eval-episodes", type=_at_least(0), default=60)
     parser.add_argument("--plant", choices=["fmu", "inprocess"], default="fmu")
     parser.add_argument("--no-progress", action="store_true")
     parser.add_argument("--weight-moment", choices=["as_placed", "every_pose"], default=None,
@@ -154,7 +205,10 @@ def main() -> None:
     parser.add_argument("--plan-within-travel", action="store_true",
                         help="episode.plan_within_travel: true in every scenario")
     parser.add_argument("--out", type=Path, default=None)
-    args = parser.parse_args()
+    args = parser.parse_args(argv)
+    out_given = args.out is not None
+    if out_given:
+        _check_out(parser, args.out)
     fields = switched_fields(args.weight_moment, args.plan_within_travel)
     switches = switches_tag(args.weight_moment, args.plan_within_travel)
     args.library, args.heldout, args.suffix = (copies_of(fields, switches) if fields
@@ -163,8 +217,12 @@ def main() -> None:
     args.out = args.out or OUT.with_name(
         f"library{'_' + switches.replace('-', '_') if switches else ''}"
         f"{_seed_suffix(args.seed)}.json")
-    trained = train_library(args)
-    tag = f"s{args.seed}-{args.steps // 1000}k-{args.episodes}ep{args.tag}"
+    try:
+        trained = train_library(args)
+    except ValueError as err:  # e.g. a run folder of other settings or another scenario
+        print(f"error: {err}", file=sys.stderr)
+        return 2
+    tag = f"{_settings_tag(args)}-{args.episodes}ep{args.tag}"
     shipped = table(evaluate_on(args.library, trained["run_dir"], RUNS / f"eval-{tag}", args))
     heldout = table(evaluate_on(args.heldout, trained["run_dir"], RUNS / f"heldout-{tag}",
                                 args))
@@ -174,9 +232,11 @@ def main() -> None:
               "plan_within_travel": args.plan_within_travel,
               "command": f"python bench/library.py --steps {args.steps} --seed {args.seed} "
                          f"--envs {args.envs} --episodes {args.episodes} --plant {args.plant}"
+                         f" --eval-every {args.eval_every} --eval-episodes {args.eval_episodes}"
                          + (f" --weight-moment {args.weight_moment}" if args.weight_moment
                             else "")
-                         + (" --plan-within-travel" if args.plan_within_travel else "")}
+                         + (" --plan-within-travel" if args.plan_within_travel else "")
+                         + (f" --out {args.out}" if out_given else "")}
     args.out.parent.mkdir(parents=True, exist_ok=True)
     write_text(args.out, json.dumps(result, indent=2) + "\n")
     _print("shipped scenarios (trained on): success, mean moves, jams", shipped)
@@ -184,7 +244,8 @@ def main() -> None:
     print(f"\ntraining: {trained['env_steps']} env steps in {trained['wall_s']:.0f} s "
           f"({trained['env_steps_per_s']:.0f} env steps/s), agent share "
           f"{trained['agent_share']:.1%}; wrote {args.out}")
+    return 0
 
 
 if __name__ == "__main__":
-    main()
+    sys.exit(main())

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import argparse
 import importlib.util
 import subprocess
 import sys
@@ -124,3 +125,41 @@ def test_library_switches_copy_every_scenario_with_the_fields_set(
             weight_moment or source.get("station", {}).get("weight_moment"))
         assert data.get("episode", {}).get("plan_within_travel") == (
             True if planned else source.get("episode", {}).get("plan_within_travel"))
+
+
+@pytest.mark.parametrize(("args", "message"), [
+    (["--steps", "0"], "--steps: 0: expected an integer >= 1"),
+    (["--envs", "x"], "--envs: 'x': expected an integer >= 1"),
+    (["--episodes", "-1"], "--episodes: -1: expected an integer >= 1"),
+    (["--seed", "-1"], "--seed: -1: expected an integer >= 0"),
+    (["--eval-every", "0"], "--eval-every: 0: expected an integer >= 1"),
+])
+def test_library_refuses_bad_numbers_before_training(args: list[str], message: str,
+                                                     capsys: pytest.CaptureFixture[str]) -> None:
+    with pytest.raises(SystemExit) as exit_info:
+        _bench("library").main(args)
+    err = capsys.readouterr().err
+    assert exit_info.value.code == 2 and message in err and "Traceback" not in err
+
+
+def test_library_refuses_an_out_it_cannot_write_before_training(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    for out in (tmp_path, Path("/proc/bolttwin-library.json")):  # a folder; not writable
+        with pytest.raises(SystemExit) as exit_info:
+            _bench("library").main(["--out", str(out)])
+        assert exit_info.value.code == 2
+        assert f"--out {out}: expected a writable JSON file path" in capsys.readouterr().err
+
+
+def test_library_run_folders_differ_with_the_settings() -> None:
+    library = _bench("library")
+    names = set()
+    for change in ({}, {"steps": 2047}, {"plant": "inprocess"}, {"envs": 2},
+                   {"eval_every": 1024}, {"tag": "-planned"}):
+        settings = {"steps": 2048, "seed": 0, "plant": "fmu", "envs": 8, "eval_every": 50_000,
+                    "eval_episodes": 60, "tag": "", **change}
+        names.add(library.run_name(argparse.Namespace(**settings)))
+    assert len(names) == 6 and "mappo-s0-2047" in names
+    default = argparse.Namespace(steps=100_000, seed=1, plant="fmu", envs=8, eval_every=50_000,
+                                 eval_episodes=60, tag="-every_pose")
+    assert library.run_name(default) == "mappo-s1-100k-every_pose"  # the documented folders
