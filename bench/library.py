@@ -179,12 +179,10 @@ def _check_out(parser: argparse.ArgumentParser, out: Path) -> None:
     while not folder.exists() and folder != folder.parent:
         folder = folder.parent
     try:  # a real probe: os.access says yes to root everywhere, /proc included
-        if out.is_dir():
+        if out.is_symlink() or (out.exists() and not out.is_file()):  # a folder, a device
             raise IsADirectoryError(out)
-        if out.exists():
-            out.open("a").close()
-        else:
-            tempfile.TemporaryFile(dir=folder).close()
+        # the JSON is written beside the file and swapped in: the folder must take a file
+        tempfile.TemporaryFile(dir=folder).close()
     except OSError:
         parser.error(f"--out {out}: expected a writable JSON file path (a file in a folder "
                      "that exists or can be made)")
@@ -217,15 +215,17 @@ def main(argv: list[str] | None = None) -> int:
     args.out = args.out or OUT.with_name(
         f"library{'_' + switches.replace('-', '_') if switches else ''}"
         f"{_seed_suffix(args.seed)}.json")
+    tag = f"{_settings_tag(args)}-{args.episodes}ep{args.tag}"
     try:
         trained = train_library(args)
-    except ValueError as err:  # e.g. a run folder of other settings or another scenario
-        print(f"error: {err}", file=sys.stderr)
+        shipped = table(evaluate_on(args.library, trained["run_dir"], RUNS / f"eval-{tag}",
+                                    args))
+        heldout = table(evaluate_on(args.heldout, trained["run_dir"],
+                                    RUNS / f"heldout-{tag}", args))
+    except ValueError as err:  # a run or evaluation folder of other settings or scenarios
+        print(f"error: {err}\n(bench/library.py keeps its runs and evaluations in {RUNS}: "
+              "remove the folder named above to start it again)", file=sys.stderr)
         return 2
-    tag = f"{_settings_tag(args)}-{args.episodes}ep{args.tag}"
-    shipped = table(evaluate_on(args.library, trained["run_dir"], RUNS / f"eval-{tag}", args))
-    heldout = table(evaluate_on(args.heldout, trained["run_dir"], RUNS / f"heldout-{tag}",
-                                args))
     result = {"scenarios": shipped, "heldout": heldout, "budget_steps": args.steps,
               "seeds": [args.seed], "episodes": args.episodes, "train": trained,
               "weight_moment": args.weight_moment,

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import importlib.util
+import os
 import subprocess
 import sys
 from pathlib import Path
@@ -144,7 +145,14 @@ def test_library_refuses_bad_numbers_before_training(args: list[str], message: s
 
 def test_library_refuses_an_out_it_cannot_write_before_training(
         tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
-    for out in (tmp_path, Path("/proc/bolttwin-library.json")):  # a folder; not writable
+    read_only = tmp_path / "read-only"
+    read_only.mkdir()
+    (read_only / "library.json").write_text("{}")
+    read_only.chmod(0o555)  # the file is writable, but its folder cannot take the new one
+    outs = [tmp_path, Path("/proc/bolttwin-library.json"), Path("/dev/null")]
+    if os.geteuid() != 0:  # root writes into a read-only folder
+        outs.append(read_only / "library.json")
+    for out in outs:  # a folder; not writable; a device
         with pytest.raises(SystemExit) as exit_info:
             _bench("library").main(["--out", str(out)])
         assert exit_info.value.code == 2
@@ -163,3 +171,20 @@ def test_library_run_folders_differ_with_the_settings() -> None:
     default = argparse.Namespace(steps=100_000, seed=1, plant="fmu", envs=8, eval_every=50_000,
                                  eval_episodes=60, tag="-every_pose")
     assert library.run_name(default) == "mappo-s1-100k-every_pose"  # the documented folders
+
+
+def test_library_turns_a_run_or_evaluation_folder_clash_into_one_error_line(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
+        capsys: pytest.CaptureFixture[str]) -> None:
+    library = _bench("library")
+    monkeypatch.setattr(library, "train_library", lambda args: {"run_dir": "runs/x"})
+
+    def clash(*args: object) -> None:
+        raise ValueError("runs/x/evaluation.json: policy x is not the one whose episodes "
+                         "are there")
+
+    monkeypatch.setattr(library, "evaluate_on", clash)
+    code = library.main(["--steps", "1024", "--out", str(tmp_path / "l.json")])
+    err = capsys.readouterr().err
+    assert code == 2 and err.startswith("error: runs/x/evaluation.json: policy x")
+    assert "remove the folder named above" in err and not (tmp_path / "l.json").exists()
