@@ -325,7 +325,7 @@ def _eval_due(step: int, prev: int, every: int, total: int) -> bool:
 
 
 def train(scenario_path: str | os.PathLike[str] | Sequence[str | os.PathLike[str]],
-          algo_name: str, total_steps: int,
+          algo_name: str | AlgoConfig, total_steps: int,
           seed: int = 0, run_dir: str | os.PathLike[str] | None = None, num_envs: int = 8,
           plant: PlantKind = "fmu", eval_every: int = 10_000, eval_episodes: int = 20,
           resume: bool = False, progress: bool = True, *, num_steps: int | None = None,
@@ -335,7 +335,8 @@ def train(scenario_path: str | os.PathLike[str] | Sequence[str | os.PathLike[str
           estimate: bool | None = None, acceptance: str | None = None,
           ray_address: str | None = None, envs_per_worker: int | None = None,
           log: Callable[[str], None] | None = None) -> TrainResult:
-    """Train ``algo_name`` (``agent.mappo.ALGORITHMS``) for ``total_steps`` env steps.
+    """Train ``algo_name`` (``agent.mappo.ALGORITHMS``, or an ``AlgoConfig`` of its own, as
+    the benches' variants pass) for ``total_steps`` env steps.
 
     ``scenario_path``: one scenario file or several (each episode draws one of them: one
     policy for all those joints). ``run_dir`` defaults to
@@ -360,7 +361,7 @@ def train(scenario_path: str | os.PathLike[str] | Sequence[str | os.PathLike[str
     ``log`` gets one line when the loop starts (a fresh run, or the step a resume continues
     from) and one per evaluation (a record of the run in a terminal or a batch job's log).
     """
-    algo = get_algorithm(algo_name)
+    algo = algo_name if isinstance(algo_name, AlgoConfig) else get_algorithm(algo_name)
     algo = dataclasses.replace(algo, **{k: v for k, v in (("history", history),
                                                            ("estimate", estimate))
                                         if v is not None})

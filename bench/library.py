@@ -21,7 +21,7 @@ Writes ``bench/results/library.json``::
                                             "travel_limited_rate", "episodes"},
                           "rule": {...}, "geometric": {...}}},
      "heldout": {NAME: {...}}, "budget_steps", "seeds", "episodes", "train": {...},
-     "weight_moment", "plan_within_travel", "command"}
+     "weight_moment", "plan_within_travel", "anneal_lr", "command"}
 
 and prints the table. The run folder is named by the seed and budget (and the plant, the
 envs and the evaluations where they are not the defaults); a bad option or a run folder
@@ -33,12 +33,15 @@ A seed other than 0 writes ``bench/results/library_s<seed>.json`` by default.
 JSON), in run folders and a default ``--out`` (``bench/results/library_MODE[_s<seed>].json``)
 of their own. ``--plan-within-travel`` does the same with ``episode.plan_within_travel:
 true`` (alone or beside ``--weight-moment``: ``build/library-every_pose-planned/``,
-``library_every_pose_planned[_s<seed>].json``).
+``library_every_pose_planned[_s<seed>].json``). ``--anneal-lr`` trains MAPPO with its
+learning rate falling linearly to 0 over the run (PPO's ``anneal_lr``; run folders and
+``--out`` tagged ``anneal``).
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import glob
 import json
 import os
@@ -77,12 +80,23 @@ def run_name(args: argparse.Namespace) -> str:
     return f"mappo-{_settings_tag(args)}{args.tag}"
 
 
+def mappo_config(anneal_lr: bool) -> Any:
+    """``mappo``, or the same with its learning rate falling linearly to 0 over the run
+    (``--anneal-lr``)."""
+    from agent.mappo import get_algorithm
+
+    mappo = get_algorithm("mappo")
+    return dataclasses.replace(mappo, ppo=dataclasses.replace(mappo.ppo, anneal_lr=True)
+                               ) if anneal_lr else mappo
+
+
 def train_library(args: argparse.Namespace) -> dict[str, Any]:
     from agent.train import train
 
     run_dir = RUNS / run_name(args)
-    result = train(args.library, "mappo", args.steps, seed=args.seed, run_dir=run_dir,
-                   num_envs=args.envs, plant=args.plant, eval_every=args.eval_every,
+    result = train(args.library, mappo_config(args.anneal_lr), args.steps, seed=args.seed,
+                   run_dir=run_dir, num_envs=args.envs, plant=args.plant,
+                   eval_every=args.eval_every,
                    eval_episodes=args.eval_episodes, progress=not args.no_progress,
                    resume=(run_dir / "checkpoint.pt").exists())
     return {"run_dir": str(run_dir), "env_steps": result.global_step,
@@ -202,6 +216,8 @@ def main(argv: list[str] | None = None) -> int:
                         help="station.weight_moment of every scenario (default: the files')")
     parser.add_argument("--plan-within-travel", action="store_true",
                         help="episode.plan_within_travel: true in every scenario")
+    parser.add_argument("--anneal-lr", action="store_true",
+                        help="MAPPO's learning rate falls linearly to 0 over the run")
     parser.add_argument("--out", type=Path, default=None)
     args = parser.parse_args(argv)
     out_given = args.out is not None
@@ -211,9 +227,11 @@ def main(argv: list[str] | None = None) -> int:
     switches = switches_tag(args.weight_moment, args.plan_within_travel)
     args.library, args.heldout, args.suffix = (copies_of(fields, switches) if fields
                                                 else (LIBRARY, HELDOUT, ""))
-    args.tag = f"-{switches}" if switches else ""
+    variant = "-".join([*([switches] if switches else []),
+                        *(["anneal"] if args.anneal_lr else [])])
+    args.tag = f"-{variant}" if variant else ""
     args.out = args.out or OUT.with_name(
-        f"library{'_' + switches.replace('-', '_') if switches else ''}"
+        f"library{'_' + variant.replace('-', '_') if variant else ''}"
         f"{_seed_suffix(args.seed)}.json")
     tag = f"{_settings_tag(args)}-{args.episodes}ep{args.tag}"
     try:
@@ -229,13 +247,14 @@ def main(argv: list[str] | None = None) -> int:
     result = {"scenarios": shipped, "heldout": heldout, "budget_steps": args.steps,
               "seeds": [args.seed], "episodes": args.episodes, "train": trained,
               "weight_moment": args.weight_moment,
-              "plan_within_travel": args.plan_within_travel,
+              "plan_within_travel": args.plan_within_travel, "anneal_lr": args.anneal_lr,
               "command": f"python bench/library.py --steps {args.steps} --seed {args.seed} "
                          f"--envs {args.envs} --episodes {args.episodes} --plant {args.plant}"
                          f" --eval-every {args.eval_every} --eval-episodes {args.eval_episodes}"
                          + (f" --weight-moment {args.weight_moment}" if args.weight_moment
                             else "")
                          + (" --plan-within-travel" if args.plan_within_travel else "")
+                         + (" --anneal-lr" if args.anneal_lr else "")
                          + (f" --out {args.out}" if out_given else "")}
     args.out.parent.mkdir(parents=True, exist_ok=True)
     write_text(args.out, json.dumps(result, indent=2) + "\n")

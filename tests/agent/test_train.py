@@ -697,3 +697,22 @@ def test_torch_files_do_not_depend_on_their_names(tmp_path: Path) -> None:
     save_torch(tmp_path / "model.pt", data)
     assert (tmp_path / "a.pt").read_bytes() == (tmp_path / "model.pt").read_bytes()
     assert not list(tmp_path.glob(".*.tmp"))
+
+
+def test_train_takes_an_algorithm_config_of_its_own(tiny_run: TrainResult,
+                                                    tmp_path: Path) -> None:
+    """A bench's variant (an ``AlgoConfig``): the named one passed as a config is the same
+    run; with the learning rate annealed the rate falls to 0 over the run and the weights
+    differ, and a resume with the other config is refused."""
+    from agent.mappo import get_algorithm
+
+    named = get_algorithm("mappo_paper")
+    same = train(SCENARIO, named, TINY_STEPS, run_dir=tmp_path / "same", **TINY_RUN)
+    _same_parameters(tiny_run.run_dir, same.run_dir)
+    annealed = dataclasses.replace(named, ppo=dataclasses.replace(named.ppo, anneal_lr=True))
+    run = train(SCENARIO, annealed, TINY_STEPS, run_dir=tmp_path / "anneal", **TINY_RUN)
+    rates = [row["losses/learning_rate"] for row in run.metrics]
+    assert rates[0] == named.ppo.lr and rates == sorted(rates, reverse=True)
+    assert rates[-1] == pytest.approx(named.ppo.lr * 128 / TINY_STEPS)  # before the last rollout
+    with pytest.raises(ValueError, match="expected the same to resume"):
+        train(SCENARIO, named, TINY_STEPS, run_dir=tmp_path / "anneal", resume=True, **TINY_RUN)
