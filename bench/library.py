@@ -48,11 +48,14 @@ import os
 import sys
 import tempfile
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import pandas as pd
 
 from agent.runfiles import write_text
+
+if TYPE_CHECKING:
+    from agent.mappo import AlgoConfig
 
 ROOT = Path(__file__).resolve().parents[1]
 OUT = ROOT / "bench" / "results" / "library.json"
@@ -80,10 +83,10 @@ def run_name(args: argparse.Namespace) -> str:
     return f"mappo-{_settings_tag(args)}{args.tag}"
 
 
-def mappo_config(anneal_lr: bool) -> Any:
+def mappo_config(anneal_lr: bool) -> AlgoConfig:
     """``mappo``, or the same with its learning rate falling linearly to 0 over the run
     (``--anneal-lr``)."""
-    from agent.mappo import get_algorithm
+    from agent.mappo import get_algorithm  # here: the env workers re-import this script
 
     mappo = get_algorithm("mappo")
     return dataclasses.replace(mappo, ppo=dataclasses.replace(mappo.ppo, anneal_lr=True)
@@ -227,8 +230,7 @@ def main(argv: list[str] | None = None) -> int:
     switches = switches_tag(args.weight_moment, args.plan_within_travel)
     args.library, args.heldout, args.suffix = (copies_of(fields, switches) if fields
                                                 else (LIBRARY, HELDOUT, ""))
-    variant = "-".join([*([switches] if switches else []),
-                        *(["anneal"] if args.anneal_lr else [])])
+    variant = "-".join(filter(None, [switches, "anneal" if args.anneal_lr else ""]))
     args.tag = f"-{variant}" if variant else ""
     args.out = args.out or OUT.with_name(
         f"library{'_' + variant.replace('-', '_') if variant else ''}"
